@@ -1,0 +1,51 @@
+"""The virtual source's trajectory (paper Eq. 16): a step through a first-order Tustin low-pass.
+
+y_d[m] = a y_d[m−1] + b (y_ds[m] + y_ds[m−1]),
+a = (2 − ω_c δt)/(2 + ω_c δt),  b = ω_c δt/(2 + ω_c δt)
+
+Pure: the caller keeps the previous values, so a leader can change its goal at any step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TypeVar
+
+import numpy as np
+import numpy.typing as npt
+
+Value = TypeVar("Value", float, npt.NDArray[np.float64])
+
+
+@dataclass(frozen=True)
+class TustinLowPass:
+    """The filter coefficients for cutoff ω_c [rad/s] at period δt [s]."""
+
+    a: float
+    b: float
+
+    @classmethod
+    def design(cls, cutoff: float, dt: float) -> TustinLowPass:
+        """Coefficients of Eq. 16 for cutoff ω_c [rad/s] and update period δt [s]."""
+        wdt = cutoff * dt
+        return cls(a=(2.0 - wdt) / (2.0 + wdt), b=wdt / (2.0 + wdt))
+
+    def update(self, y_d_prev: Value, target: Value, target_prev: Value) -> Value:
+        """Next y_d [m] from the previous output and the current and previous targets y_ds [m]."""
+        return self.a * y_d_prev + self.b * (target + target_prev)
+
+
+def filtered_step(
+    step: npt.ArrayLike, cutoff: float, dt: float, steps: int
+) -> npt.NDArray[np.float64]:
+    """y_d[m] for m = 0…steps−1 when y_ds[m] = ``step`` for m > 0 and 0 at m = 0 [m].
+
+    Returns shape (steps, *shape of step).
+    """
+    target = np.asarray(step, dtype=np.float64)
+    low_pass = TustinLowPass.design(cutoff, dt)
+    out = np.zeros((steps, *target.shape))
+    zero = np.zeros_like(target)
+    for m in range(1, steps):
+        out[m] = low_pass.update(out[m - 1], target, target if m > 1 else zero)
+    return out

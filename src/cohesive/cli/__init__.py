@@ -1,0 +1,66 @@
+"""The ``cohesive`` command: one entry point, one subcommand per job.
+
+``main`` stays thin: it parses, dispatches to a command module's ``run`` and turns a user's
+mistake (UserError) into one line on stderr with exit code 2. Command modules import their
+heavy dependencies inside ``run``, so ``--help`` is quick and a robot without the twin installed
+still gets the commands it has.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+from types import ModuleType
+
+from cohesive.protocols.errors import UserError
+
+COMMANDS: dict[str, tuple[str, str]] = {
+    "sim": ("cohesive.twin.commands.sim", "simulate a scenario offline (paper Table I)"),
+    "design": ("cohesive.twin.commands.design", "choose gains and check stability (paper Fig. 2)"),
+}
+"""Subcommand name → (module with add_arguments/run, one-line summary)."""
+
+EXIT_USER_ERROR = 2
+EXIT_INTERRUPTED = 130
+
+
+def build_parser() -> tuple[argparse.ArgumentParser, dict[str, ModuleType]]:
+    """The full parser, and the command modules that could be imported."""
+    parser = argparse.ArgumentParser(
+        prog="cohesive",
+        description="Communication-free cohesive transport of a flexible object by a robot team, "
+        "with the cohesive DSR law (Gombo, Tiwari and Devasia). SI units throughout.",
+    )
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    modules: dict[str, ModuleType] = {}
+    for name, (module_name, summary) in COMMANDS.items():
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError:
+            continue
+        modules[name] = module
+        sub = subparsers.add_parser(
+            name, help=summary, description=module.__doc__, formatter_class=_Formatter
+        )
+        module.add_arguments(sub)
+    return parser, modules
+
+
+class _Formatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    """Keep the command docstrings' layout and show defaults."""
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``cohesive`` with ``argv`` (default: sys.argv[1:]); returns the exit code."""
+    parser, modules = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(modules[args.command].run(args, sys.stdout))
+    except UserError as exc:
+        print(f"cohesive {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    except KeyboardInterrupt:
+        print(f"cohesive {args.command}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED

@@ -1,0 +1,7 @@
+"""``python -m cohesive.cli`` runs the ``cohesive`` command."""
+
+import sys
+
+from cohesive.cli import main
+
+sys.exit(main())

@@ -1,0 +1,54 @@
+"""Shared fixtures: run the ``cohesive`` command in-process, and write scenario files."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from cohesive.cli import main
+
+PAPER = Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml"
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """Exit code and captured streams of one ``cohesive`` run."""
+
+    code: int
+    out: str
+    err: str
+
+    def json(self) -> Any:
+        return json.loads(self.out)
+
+
+@pytest.fixture
+def cohesive(capsys: pytest.CaptureFixture[str]) -> Callable[..., Outcome]:
+    """Run ``cohesive ARGS…`` in this process; argparse's own exits are caught too."""
+
+    def run(*argv: str) -> Outcome:
+        try:
+            code = main(list(argv))
+        except SystemExit as exc:
+            code = int(exc.code or 0)
+        captured = capsys.readouterr()
+        return Outcome(code, captured.out, captured.err)
+
+    return run
+
+
+@pytest.fixture
+def scenario_file(tmp_path: Path) -> Callable[[str], Path]:
+    """Write TOML text to a file named bad.toml and return its path."""
+
+    def write(text: str, name: str = "bad.toml") -> Path:
+        path = tmp_path / name
+        path.write_text(text, encoding="utf-8")
+        return path
+
+    return write

@@ -1,0 +1,158 @@
+"""Every broken-scenario class gives one line naming the file, the field and what is allowed,
+with exit code 2 and no traceback."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from cohesive.protocols.scenario import ScenarioError, load_scenario
+from tests.conftest import PAPER, Outcome
+
+TEXT = PAPER.read_text(encoding="utf-8")
+
+
+def _edit(old: str, new: str) -> str:
+    assert old in TEXT, old
+    return TEXT.replace(old, new, 1)
+
+
+BROKEN = {
+    "spring names an unknown robot": (
+        _edit('between = ["r3", "r4"]', 'between = ["r3", "r9"]'),
+        "springs[2].between",
+        "unknown robot 'r9'",
+    ),
+    "duplicate ids": (_edit('id = "r3"', 'id = "r2"'), "robots[2].id", "duplicate id 'r2'"),
+    "negative stiffness": (
+        _edit("stiffness = 5.0                # k̂_{1,2}", "stiffness = -5.0  #"),
+        "springs[0].stiffness",
+        "> 0",
+    ),
+    "zero stiffness": (
+        _edit("stiffness = 5.0                # k̂_{1,2}", "stiffness = 0.0  #"),
+        "springs[0].stiffness",
+        "> 0",
+    ),
+    "zero leader stiffness": (
+        _edit("leader_stiffness = 5.0", "leader_stiffness = 0.0"),
+        "robots[0].leader_stiffness",
+        "> 0",
+    ),
+    "no leader": (_edit("leader_stiffness = 5.0", ""), "robots", "no leader"),
+    "robots connected to no leader": (
+        _edit('[[springs]]\nbetween = ["r2", "r3"]\nstiffness = 5.0\n', ""),
+        "springs",
+        "robots r3, r4 are connected to no leader",
+    ),
+    "infinite number": (_edit("cutoff = 0.1", "cutoff = inf"), "trajectory.cutoff", "finite"),
+    "nan in a vector": (
+        _edit("home = [0.6, 0.0, 0.0]", "home = [0.6, nan, 0.0]"),
+        "robots[2].home[1]",
+        "finite",
+    ),
+    "dt zero": (_edit("dt = 0.03 ", "dt = 0.0 "), "dt", "> 0"),
+    "dt negative": (_edit("dt = 0.03 ", "dt = -0.03 "), "dt", "> 0"),
+    "unknown top-level key": (
+        _edit('name = "paper"', 'name = "paper"\nsteps = 4'),
+        "steps",
+        "unknown key",
+    ),
+    "unknown law key": (
+        _edit("alpha = 0.39", "alhpa = 0.39"),
+        "law.alhpa",
+        "allowed here: kind, alpha",
+    ),
+    "unknown robot key": (
+        _edit('id = "r4"', 'id = "r4"\nmass = 2.0'),
+        "robots[3].mass",
+        "unknown key",
+    ),
+    "not TOML": ("name = 'paper\n[law", "", "not valid TOML"),
+    "wrong type": (_edit("dt = 0.03 ", 'dt = "fast" '), "dt", "expected float"),
+    "self spring": (
+        _edit('between = ["r3", "r4"]', 'between = ["r4", "r4"]'),
+        "springs[2].between",
+        "itself",
+    ),
+    "unstable gamma": (_edit("gamma = 0.0193", "gamma = 0.5"), "law.gamma", "2/λ_max = 0.113247"),
+    "unstable beta": (
+        _edit("beta = 0.1092", "beta = 0.2"),
+        "law.beta",
+        "4/(λ_max (alpha dt + 2)) = 0.1125",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BROKEN))
+@pytest.mark.parametrize("command", ["sim", "design"])
+def test_broken_scenario_is_one_line_exit_2(
+    case: str,
+    command: str,
+    cohesive: Callable[..., Outcome],
+    scenario_file: Callable[[str], Path],
+) -> None:
+    text, field, allowed = BROKEN[case]
+    path = scenario_file(text)
+    extra = ["--settling-time", "10"] if command == "design" else []
+    result = cohesive(command, str(path), *extra)
+    assert result.code == 2
+    lines = result.err.strip().splitlines()
+    assert len(lines) == 1, result.err
+    assert f"{path}: {field}" in lines[0] if field else f"{path}: " in lines[0]
+    assert allowed in lines[0]
+    assert "Traceback" not in result.err
+    assert result.out == ""
+
+
+def test_missing_file(cohesive: Callable[..., Outcome], tmp_path: Path) -> None:
+    result = cohesive("sim", str(tmp_path / "nowhere.toml"))
+    assert result.code == 2
+    assert "nowhere.toml: cannot read the file" in result.err
+
+
+def test_missing_gain_for_the_chosen_law(
+    cohesive: Callable[..., Outcome], scenario_file: Callable[[str], Path]
+) -> None:
+    path = scenario_file(_edit("gamma = 0.0193", ""))
+    result = cohesive("sim", str(path), "--law", "baseline")
+    assert result.code == 2
+    assert f"{path}: law.gamma: the baseline law needs gamma" in result.err
+    assert cohesive("sim", str(path), "--law", "dsr", "--json").code == 0
+
+
+def test_bad_flag_values_are_refused(cohesive: Callable[..., Outcome]) -> None:
+    result = cohesive("sim", str(PAPER), "--duration", "-3")
+    assert result.code == 2
+    assert "--duration" in result.err
+    assert "allowed is a finite number > 0" in result.err
+    result = cohesive("sim", str(PAPER), "--beta", "0.5")
+    assert result.code == 2
+    assert "--beta: beta = 0.5 m/N breaks the stability bound" in result.err
+
+
+def test_real_entry_point_prints_no_traceback(scenario_file: Callable[[str], Path]) -> None:
+    path = scenario_file(_edit('between = ["r3", "r4"]', 'between = ["r3", "r9"]'))
+    done = subprocess.run(
+        [sys.executable, "-m", "cohesive.cli", "sim", str(path)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert done.returncode == 2
+    assert done.stderr.strip() == (
+        f"cohesive sim: error: {path}: springs[2].between: unknown robot 'r9'; "
+        "known robots: r1, r2, r3, r4"
+    )
+
+
+def test_error_carries_file_field_and_problem(tmp_path: Path) -> None:
+    path = tmp_path / "s.toml"
+    path.write_text(_edit("dt = 0.03 ", "dt = -1.0 "), encoding="utf-8")
+    with pytest.raises(ScenarioError) as caught:
+        load_scenario(path)
+    assert (caught.value.source, caught.value.field) == (str(path), "dt")

@@ -1,0 +1,116 @@
+"""Choose gains for a target settling time and check their stability (paper Sec. IV-B, Fig. 2).
+
+γ is the baseline gain whose Eq. 8 settling time is T. β = 2/(λ_min + λ_max) (Remark 2) and α is
+chosen so that the DSR settling time equals T; β is lowered if the DSR's unit-step speed would
+exceed the baseline's. --sensing-delay D designs β for force readings D steps old and reports the
+price in D̄ on the scenario's trajectory. --v-max refuses a design whose trajectory speed exceeds V.
+
+examples:
+  cohesive design scenarios/paper.toml --settling-time 10.25
+  cohesive design scenarios/paper.toml --settling-time 10.25 --sensing-delay 1 --json
+  cohesive design scenarios/paper.toml --settling-time 10.25 --plot fig2.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any, TextIO
+
+from cohesive.twin.commands.flags import positive, whole
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags of ``cohesive design``."""
+    parser.add_argument("scenario", metavar="SCENARIO", help="scenario file (TOML)")
+    parser.add_argument(
+        "--settling-time", type=positive, required=True, metavar="T", help="target T_s [s]"
+    )
+    parser.add_argument(
+        "--v-max", type=positive, metavar="V", help="speed limit on the scenario trajectory [m/s]"
+    )
+    parser.add_argument(
+        "--sensing-delay",
+        type=whole,
+        default=0,
+        metavar="D",
+        help="steps by which force readings lag the positions",
+    )
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--plot", metavar="FILE.png", help="draw γ, α and β against T (Fig. 2)")
+
+
+def run(args: argparse.Namespace, out: TextIO) -> int:
+    """Run ``cohesive design``; returns the exit code."""
+    from cohesive.agent.trajectory import filtered_step
+    from cohesive.twin.design import DesignError, design
+    from cohesive.twin.law_check import load_network
+
+    scenario, network = load_network(args.scenario)
+    trajectory = scenario.trajectory
+    source = filtered_step(trajectory.step, trajectory.cutoff, scenario.dt, scenario.steps)
+    result = design(
+        network,
+        scenario.dt,
+        args.settling_time,
+        stale_steps=args.sensing_delay,
+        source=source,
+    )
+    if args.v_max is not None:
+        for law, speed in (
+            ("baseline", result.trajectory_speed_baseline),
+            ("DSR", result.trajectory_speed_dsr),
+        ):
+            if speed is not None and speed > args.v_max:
+                raise DesignError(
+                    f"--v-max: the {law} law reaches {speed:.4g} m/s on {args.scenario}'s "
+                    f"trajectory, above {args.v_max:g} m/s; allow a longer --settling-time"
+                )
+    if args.plot:
+        from cohesive.twin.design_plot import plot_gains_against_settling_time
+
+        plot_gains_against_settling_time(network, scenario.dt, args.settling_time, args.plot)
+    if args.json:
+        json.dump(result.to_json(), out)
+        out.write("\n")
+    else:
+        out.write(_report(result.to_json(), scenario.name, network.size))
+        if args.plot:
+            out.write(f"plot written to {args.plot}\n")
+    return 0
+
+
+def _report(values: dict[str, Any], name: str, robots: int) -> str:
+    margin = values["delay_margin_steps"]
+    shown = values["eigenvalues"]
+    listed = ", ".join(f"{v:.4g}" for v in shown)
+    lines = [
+        f"{name}: {robots} robots; target settling time T = {values['target_settling_time']:g} s",
+        f"pinned Laplacian eigenvalues [N/m]: {listed}"
+        + ("" if values["eigenvalues_complete"] else " (extremes only)"),
+        "",
+        "baseline (Eq. 1)",
+        f"  gamma = {values['gamma']:.6g} m/N   (stable below 2/λ_max = {values['gamma_max']:.6g})",
+        f"  spectral radius {values['spectral_radius_baseline']:.6f}, "
+        f"settling time {values['settling_time_baseline']:.4g} s",
+        "cohesive DSR (Eq. 14)",
+        f"  alpha = {values['alpha']:.6g} 1/s, beta = {values['beta']:.6g} m/N   "
+        f"(Lemma 1: beta < {values['lemma1_beta_max']:.6g})",
+        f"  spectral radius {values['spectral_radius_dsr']:.6f}, "
+        f"settling time {values['settling_time_dsr']:.4g} s",
+        f"unit-step speed [m/s]: baseline {values['unit_step_speed_baseline_m_s']:.4g}, "
+        f"DSR {values['unit_step_speed_dsr_m_s']:.4g}",
+        f"trajectory speed [m/s]: baseline {values['trajectory_speed_baseline_m_s']:.4g}, "
+        f"DSR {values['trajectory_speed_dsr_m_s']:.4g}",
+        "delay margin: "
+        + ("not computed for this many robots" if margin is None else f"{margin} steps")
+        + " of stale force readings",
+        f"stable: {'yes' if values['stable'] else 'NO'}",
+    ]
+    if values["sensing_delay_steps"]:
+        lines.append(
+            f"designed for force readings {values['sensing_delay_steps']} steps old: D̄ "
+            f"{values['max_deformation_m']:.6f} m against {values['max_deformation_nominal_m']:.6f}"
+            f" m without delay (×{values.get('deformation_price', float('nan')):.2f})"
+        )
+    return "\n".join(lines) + "\n"

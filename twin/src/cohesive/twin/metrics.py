@@ -1,0 +1,67 @@
+"""Transport metrics on displacements [m] and forces [N]: deformation D (Eq. 9, Euclidean),
+and the largest force magnitude (Eq. 17) or speed. Pure numpy/scipy.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import numpy.typing as npt
+from scipy.spatial import ConvexHull
+
+Array = npt.NDArray[np.float64]
+
+_FLAT = 1e-12
+"""Principal variances below this fraction of the largest count as zero (flat point sets).
+
+Eigenvalues of the 3×3 scatter matrix carry errors of about 1e-16 of the largest, so the
+threshold sits well above that; dropping a spread of 1e-6 of the extent changes D by ~1e-12.
+"""
+
+
+def deformation(displacement: Array) -> float:
+    """D = max_{k,j} ‖y_j − y_k‖ [m] over robots' displacement vectors, shape (n, 3) or (n,).
+
+    Sets that spread along one axis only (the common case) are max − min on that axis; other
+    collinear sets (motion along one direction) are max − min along that line; otherwise the
+    diameter is found among convex-hull vertices. Non-finite input (a diverging run) gives inf.
+    """
+    points = np.asarray(displacement, dtype=np.float64)
+    if not np.all(np.isfinite(points)):
+        return math.inf
+    if points.ndim == 1:
+        return float(points.max() - points.min())
+    extents = points.max(axis=0) - points.min(axis=0)
+    moving = np.flatnonzero(extents)
+    if len(moving) <= 1:
+        return float(extents.max())
+    centered = points - points.mean(axis=0)
+    extent = float(np.max(np.abs(centered)))
+    if extent == 0.0:
+        return 0.0
+    centered /= extent
+    variances, axes = np.linalg.eigh(centered.T @ centered)
+    projected = centered @ axes[:, variances > _FLAT * variances[-1]]
+    if projected.shape[1] == 1:
+        return extent * float(projected.max() - projected.min())
+    if len(projected) > projected.shape[1] + 1:
+        projected = projected[ConvexHull(projected).vertices]
+    return extent * _brute_force_diameter(projected)
+
+
+def _brute_force_diameter(points: Array) -> float:
+    gaps = points[:, None, :] - points[None, :, :]
+    return float(np.sqrt(np.max(np.sum(gaps * gaps, axis=-1))))
+
+
+def largest_norm(vectors: Array) -> float:
+    """max_k ‖v_k‖ over rows of shape (n, 3), or max_k |v_k| for shape (n,).
+
+    With forces [N] this is the largest force magnitude; with a step's displacement [m] over
+    δt it gives the largest speed.
+    """
+    values = np.asarray(vectors, dtype=np.float64)
+    if values.ndim == 1:
+        return float(np.max(np.abs(values)))
+    return float(np.sqrt(np.max(np.einsum("ij,ij->i", values, values))))

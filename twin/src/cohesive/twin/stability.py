@@ -1,0 +1,109 @@
+"""Stability and settling of both laws: spectral radii, Eq. 8 settling times, Eq. 15 roots,
+and the loop under stale force readings (the delay margin).
+
+Pure numerics over eigenvalues λ [N/m] and gains; no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import numpy.typing as npt
+
+from cohesive.twin.network import Network
+
+Array = npt.NDArray[np.float64]
+
+DELAY_ANALYSIS_MAX_ROBOTS = 64
+"""The stale-force loop is analysed densely (n·(d+2) states), so only for this many robots."""
+
+
+def settling_time(spectral_radius: float, dt: float) -> float:
+    """Eq. 8: T_s ≈ −4 δt / ln ρ [s] (2 % of a step); infinite when ρ ≥ 1."""
+    if spectral_radius >= 1.0:
+        return math.inf
+    if spectral_radius <= 0.0:
+        return dt
+    return -4.0 * dt / math.log(spectral_radius)
+
+
+def baseline_spectral_radius(gamma: float, lambdas: Array) -> float:
+    """max_j |1 − γ λ_j| for the baseline (Eq. 4): the slowest mode's decay per step."""
+    return float(np.max(np.abs(1.0 - gamma * np.asarray(lambdas))))
+
+
+def dsr_roots(
+    lambdas: Array, alpha: float, beta: float, dt: float, delay_steps: int = 1
+) -> npt.NDArray[np.complex128]:
+    """Characteristic roots of the DSR law per eigenvalue; shape (len(λ), N + 1).
+
+    For N = 1 this is Eq. 15: z² − (1 − αβδtλ + 1 − βλ) z + (1 − βλ) = 0. For the N-step delay
+    of Remark 3: z^{N+1} − (1 − αβδtλ + (1 − βλ)/N) z^N + (1 − βλ)/N = 0.
+    """
+    lam = np.asarray(lambdas, dtype=np.float64)
+    damping = (1.0 - beta * lam) / delay_steps
+    linear = 1.0 - alpha * beta * dt * lam + damping
+    if delay_steps == 1:
+        disc = np.sqrt((linear * linear - 4.0 * damping).astype(np.complex128))
+        return np.stack([(linear + disc) / 2.0, (linear - disc) / 2.0], axis=1)
+    roots = np.empty((lam.size, delay_steps + 1), dtype=np.complex128)
+    for j in range(lam.size):
+        poly = np.zeros(delay_steps + 2)
+        poly[0] = 1.0
+        poly[1] = -linear[j]
+        poly[-1] = damping[j]
+        roots[j] = np.roots(poly)
+    return roots
+
+
+def dsr_spectral_radius(
+    lambdas: Array, alpha: float, beta: float, dt: float, delay_steps: int = 1
+) -> float:
+    """Largest root magnitude of the DSR law over all modes; < 1 iff stable."""
+    return float(np.max(np.abs(dsr_roots(lambdas, alpha, beta, dt, delay_steps))))
+
+
+def stale_force_spectral_radius(
+    network: Network, alpha: float, beta: float, dt: float, stale_steps: int
+) -> float:
+    """Spectral radius of the DSR loop when the force reading comes from positions d steps old.
+
+    The leader's virtual spring uses its own current position; the object's force is
+    f[m] = L y[m − d]. State: (y[m], …, y[m−d−1]); dense, so only for small networks.
+    """
+    n, d = network.size, stale_steps
+    laplacian = network.laplacian.toarray()
+    pinning = np.diag(network.leader_stiffness)
+    eye = np.eye(n)
+    blocks = d + 2
+    system = np.zeros((n * blocks, n * blocks))
+
+    def block(i: int, j: int) -> tuple[slice, slice]:
+        return slice(i * n, (i + 1) * n), slice(j * n, (j + 1) * n)
+
+    gain = alpha * beta * dt
+    system[block(0, 0)] += eye - gain * pinning + (eye - beta * pinning)
+    system[block(0, 1)] += -(eye - beta * pinning)
+    system[block(0, d)] += -gain * laplacian - beta * laplacian
+    system[block(0, d + 1)] += beta * laplacian
+    for i in range(1, blocks):
+        system[block(i, i - 1)] = eye
+    return float(np.max(np.abs(np.linalg.eigvals(system))))
+
+
+def delay_margin_steps(
+    network: Network, alpha: float, beta: float, dt: float, max_steps: int = 30
+) -> int | None:
+    """Largest d ≤ ``max_steps`` for which the DSR loop with d-step-old forces is stable.
+
+    −1 when even fresh forces are unstable; None when the network is too large to analyse.
+    """
+    if network.size > DELAY_ANALYSIS_MAX_ROBOTS:
+        return None
+    margin = -1
+    for d in range(max_steps + 1):
+        if stale_force_spectral_radius(network, alpha, beta, dt, d) >= 1.0:
+            break
+        margin = d
+    return margin

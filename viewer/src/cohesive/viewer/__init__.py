@@ -1,0 +1,1 @@
+"""Observation without participation: the viewer, the recorder and trial reports subscribe only."""
