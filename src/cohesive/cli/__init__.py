@@ -38,8 +38,10 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, ModuleType]]:
     for name, (module_name, summary) in COMMANDS.items():
         try:
             module = importlib.import_module(module_name)
-        except ModuleNotFoundError:
-            continue
+        except ModuleNotFoundError as exc:
+            if exc.name and module_name.startswith(exc.name):
+                continue  # that package is not installed here (a robot has no twin)
+            raise
         modules[name] = module
         sub = subparsers.add_parser(
             name, help=summary, description=module.__doc__, formatter_class=_Formatter

@@ -24,13 +24,14 @@ from cohesive.protocols.errors import UserError
 
 Positive = Annotated[float, msgspec.Meta(gt=0.0)]
 Vector3 = tuple[float, float, float]
+LawKind = Literal["dsr", "baseline"]
 RobotId = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
 
 
 class Law(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
     """Which update law every robot runs, with its gains. A gain is needed only by its law."""
 
-    kind: Literal["dsr", "baseline"] = "dsr"
+    kind: LawKind = "dsr"
     """"dsr" is the cohesive DSR law (paper Eq. 13/14); "baseline" is Eq. 1/4."""
     alpha: Positive | None = None
     """α [1/s]: sets the DSR settling time, T_s ≈ 4/α."""
@@ -259,6 +260,7 @@ def _check_graph(scenario: Scenario, source: str) -> None:
 
 __all__ = [
     "Law",
+    "LawKind",
     "Robot",
     "Scenario",
     "ScenarioError",

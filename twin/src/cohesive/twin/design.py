@@ -22,7 +22,7 @@ from scipy.optimize import brentq
 
 from cohesive.agent.gains import baseline_gamma_max, lemma1_beta_max
 from cohesive.protocols.errors import UserError
-from cohesive.protocols.scenario import Law
+from cohesive.protocols.scenario import Law, LawKind
 from cohesive.twin.network import Network, Spectrum
 from cohesive.twin.simulate import simulate
 from cohesive.twin.stability import (
@@ -52,20 +52,24 @@ class Gains:
     alpha: float
     beta: float
 
-    def law(self, kind: str) -> Law:
+    def law(self, kind: LawKind) -> Law:
         """These gains as a scenario law of the given kind."""
-        return Law(kind=kind, alpha=self.alpha, beta=self.beta, gamma=self.gamma)  # type: ignore[arg-type]
+        return Law(kind=kind, alpha=self.alpha, beta=self.beta, gamma=self.gamma)
+
+
+def fastest_baseline_settling_time(spectrum: Spectrum, dt: float) -> float:
+    """The shortest Eq. 8 settling time [s] any γ reaches: at γ = 2/(λ_min + λ_max)."""
+    fastest = 2.0 / (spectrum.lambda_min + spectrum.lambda_max)
+    return settling_time(baseline_spectral_radius(fastest, spectrum.modes()), dt)
 
 
 def baseline_gamma_for(settling: float, spectrum: Spectrum, dt: float) -> float:
     """γ [m/N] whose Eq. 8 settling time is ``settling`` [s]: 1 − γλ_min = exp(−4δt/T)."""
     gamma = -math.expm1(-4.0 * dt / settling) / spectrum.lambda_min
-    fastest = 2.0 / (spectrum.lambda_min + spectrum.lambda_max)
-    if gamma > fastest:
-        quickest = settling_time(baseline_spectral_radius(fastest, spectrum.modes()), dt)
+    if gamma > 2.0 / (spectrum.lambda_min + spectrum.lambda_max):
         raise DesignError(
             f"--settling-time: {settling:g} s is faster than the baseline law can settle on "
-            f"this network; allowed: T ≥ {quickest:.4g} s"
+            f"this network; allowed: T ≥ {fastest_baseline_settling_time(spectrum, dt):.4g} s"
         )
     return gamma
 
@@ -158,6 +162,13 @@ def delay_tolerant_beta(
 
 def select_gains(network: Network, dt: float, settling: float, stale_steps: int = 0) -> Gains:
     """γ, α and β for settling time ``settling`` [s] and force readings ``stale_steps`` old."""
+    return _select(network, dt, settling, stale_steps)[0]
+
+
+def _select(
+    network: Network, dt: float, settling: float, stale_steps: int
+) -> tuple[Gains, tuple[float, float]]:
+    """The gains and their (baseline, DSR) unit-step speeds [m/s]."""
     spectrum = network.spectrum
     gamma = baseline_gamma_for(settling, spectrum, dt)
     beta = remark_beta(spectrum)
@@ -167,7 +178,7 @@ def select_gains(network: Network, dt: float, settling: float, stale_steps: int 
         gains = Gains(gamma, dsr_alpha_for(settling, beta, spectrum, dt), beta)
         baseline_speed, dsr_speed = unit_step_speeds(network, gains, dt, settling)
         if dsr_speed <= baseline_speed:
-            return gains
+            return gains, (baseline_speed, dsr_speed)
         beta *= 0.9
     raise DesignError(
         f"--settling-time: no beta keeps the DSR unit-step speed below the baseline's "
@@ -248,8 +259,7 @@ def design(
     source: Array | None = None,
 ) -> Design:
     """Select gains and analyse them; ``source`` (y_d per step [m]) adds trajectory figures."""
-    gains = select_gains(network, dt, settling, stale_steps)
-    speed_b, speed_d = unit_step_speeds(network, gains, dt, settling)
+    gains, (speed_b, speed_d) = _select(network, dt, settling, stale_steps)
     margin = delay_margin_steps(network, gains.alpha, gains.beta, dt)
     trajectory_b = trajectory_d = deformation_nominal = deformation_delayed = None
     if source is not None:

@@ -4,9 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from cohesive.twin.design import DesignError, baseline_gamma_for, select_gains
+from cohesive.twin.design import (
+    DesignError,
+    baseline_gamma_for,
+    fastest_baseline_settling_time,
+    select_gains,
+)
 from cohesive.twin.network import Network
-from cohesive.twin.stability import baseline_spectral_radius, settling_time
 
 
 def plot_gains_against_settling_time(
@@ -19,8 +23,7 @@ def plot_gains_against_settling_time(
     import matplotlib.pyplot as plt
 
     spectrum = network.spectrum
-    fastest_gamma = 2.0 / (spectrum.lambda_min + spectrum.lambda_max)
-    fastest = settling_time(baseline_spectral_radius(fastest_gamma, spectrum.modes()), dt)
+    fastest = fastest_baseline_settling_time(spectrum, dt)
     times, gammas, alphas, betas = [], [], [], []
     for target in np.linspace(max(1.02 * fastest, 0.3 * chosen), 3.0 * chosen, points):
         try:

@@ -20,7 +20,7 @@ from cohesive.twin.commands.flags import positive
 
 if TYPE_CHECKING:
     from cohesive.protocols.scenario import Law, Scenario
-    from cohesive.twin.simulate import SimResult
+    from cohesive.twin.simulate import Progress, SimResult
 
 LAW_NAMES = {"baseline": "baseline (Eq. 1)", "dsr": "cohesive DSR (Eq. 14)"}
 PROGRESS_WORK = 2_000_000
@@ -81,7 +81,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     return 0
 
 
-def _progress_printer(kind: str) -> Any:
+def _progress_printer(kind: str) -> Progress:
     def show(step: int, steps: int) -> None:
         print(f"\rsimulating {kind}: {100 * step // steps:3d} %", end="", file=sys.stderr)
 
