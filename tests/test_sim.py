@@ -15,7 +15,7 @@ from cohesive.agent.trajectory import filtered_step
 from cohesive.protocols.scenario import Law, Robot, Scenario, Spring, Trajectory
 from cohesive.twin.network import Network
 from cohesive.twin.simulate import simulate
-from cohesive.twin.topologies import chain, grid, ring
+from cohesive.twin.topologies import Options, chain, grid, ring
 from tests.conftest import PAPER, Outcome
 from tests.networks import RandomNetwork, networks
 from tests.reference import dense_matrices, eq4_run, eq13_run, pairwise_deformation
@@ -106,19 +106,25 @@ CASES = {
     "grid 4x5": grid(
         4,
         5,
-        law=Law(alpha=0.4, beta=0.02, gamma=0.01),
-        trajectory=Trajectory(step=(0.2, 0.3, 0.0), cutoff=0.2, duration=15.0),
+        Options(
+            law=Law(alpha=0.4, beta=0.02, gamma=0.01),
+            trajectory=Trajectory(step=(0.2, 0.3, 0.0), cutoff=0.2, duration=15.0),
+        ),
     ),
     "ring 7, two leaders": ring(
         7,
-        leaders=(0, 3),
-        law=Law(alpha=0.4, beta=0.04, gamma=0.02),
-        trajectory=Trajectory(step=(0.0, 0.5, 0.1), cutoff=0.1, duration=15.0),
+        Options(
+            leaders=(0, 3),
+            law=Law(alpha=0.4, beta=0.04, gamma=0.02),
+            trajectory=Trajectory(step=(0.0, 0.5, 0.1), cutoff=0.1, duration=15.0),
+        ),
     ),
     "chain 6, delay N = 3": chain(
         6,
-        law=Law(alpha=0.3, beta=0.02, gamma=0.02, delay_steps=3),
-        trajectory=Trajectory(step=(0.0, 0.5, 0.0), cutoff=0.1, duration=15.0),
+        Options(
+            law=Law(alpha=0.3, beta=0.02, gamma=0.02, delay_steps=3),
+            trajectory=Trajectory(step=(0.0, 0.5, 0.0), cutoff=0.1, duration=15.0),
+        ),
     ),
 }
 
