@@ -25,7 +25,7 @@ import numpy.typing as npt
 import scipy
 import scipy.sparse as sp
 
-from cohesive.agent.gains import check_dsr_gains
+from cohesive.agent.gains import lemma1_beta_max
 from cohesive.agent.trajectory import filtered_step
 from cohesive.protocols.scenario import Law, Scenario
 from cohesive.twin.network import Network
@@ -99,7 +99,8 @@ def stable_law(network: Network, dt: float) -> Law:
     """A DSR law with β = 1/bound, half Lemma 1's limit, so long runs stay finite."""
     bound = gershgorin_bound(network)
     beta = 1.0 / bound
-    check_dsr_gains(ALPHA, beta, bound, dt, "bench")
+    if not beta < lemma1_beta_max(bound, ALPHA, dt):
+        raise ValueError(f"beta = {beta:g} m/N is not stable on this network")
     return Law(kind="dsr", alpha=ALPHA, beta=beta)
 
 

@@ -8,14 +8,13 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from cohesive.agent.gains import baseline_gamma_max, lemma1_beta_max
+from cohesive.agent.gains import baseline_gamma_max, dsr_spectral_radius, lemma1_beta_max
 from cohesive.protocols.scenario import Law, load_scenario
 from cohesive.twin.network import Network
 from cohesive.twin.simulate import simulate
 from cohesive.twin.stability import (
     baseline_spectral_radius,
     delay_margin_steps,
-    dsr_spectral_radius,
     stale_force_spectral_radius,
 )
 from tests.networks import RandomNetwork, networks

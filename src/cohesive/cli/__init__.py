@@ -17,8 +17,11 @@ from types import ModuleType
 from cohesive.protocols.errors import UserError
 
 COMMANDS: dict[str, tuple[str, str]] = {
+    "agent": ("cohesive.agent.commands.agent", "run one robot's agent (soft or hardware)"),
     "sim": ("cohesive.twin.commands.sim", "simulate a scenario offline (paper Table I)"),
     "design": ("cohesive.twin.commands.design", "choose gains and check stability (paper Fig. 2)"),
+    "twin": ("cohesive.twin.commands.twin", "run the digital twin: object model, virtual robots"),
+    "up": ("cohesive.twin.commands.up", "run a whole trial: router, agents, twin, metrics"),
 }
 """Subcommand name → (module with add_arguments/run, one-line summary)."""
 

@@ -76,6 +76,19 @@ class Trajectory(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_onl
     """Length of the run [s]."""
 
 
+class Workspace(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """Where a goal may put the virtual source; agents refuse goals outside it."""
+
+    lower: Vector3 = (-10.0, -10.0, -10.0)
+    """Smallest displacement per axis [m; world frame]."""
+    upper: Vector3 = (10.0, 10.0, 10.0)
+    """Largest displacement per axis [m; world frame]."""
+
+    def contains(self, point: Vector3) -> bool:
+        """Whether ``point`` [m] lies inside, bounds included."""
+        return all(lo <= x <= hi for lo, x, hi in zip(self.lower, point, self.upper, strict=True))
+
+
 class Scenario(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
     """A whole trial: network, object, law and trajectory."""
 
@@ -87,6 +100,7 @@ class Scenario(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=
     robots: Annotated[list[Robot], msgspec.Meta(min_length=1)]
     springs: list[Spring] = msgspec.field(default_factory=list)
     trajectory: Trajectory
+    workspace: Workspace = Workspace()
 
     @property
     def robot_ids(self) -> list[str]:
@@ -266,6 +280,7 @@ __all__ = [
     "ScenarioError",
     "Spring",
     "Trajectory",
+    "Workspace",
     "load_scenario",
     "parse_scenario",
 ]

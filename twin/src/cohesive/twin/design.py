@@ -20,7 +20,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.optimize import brentq
 
-from cohesive.agent.gains import baseline_gamma_max, lemma1_beta_max
+from cohesive.agent.gains import baseline_gamma_max, dsr_spectral_radius, lemma1_beta_max
 from cohesive.protocols.errors import UserError
 from cohesive.protocols.scenario import Law, LawKind
 from cohesive.twin.network import Network, Spectrum
@@ -29,7 +29,6 @@ from cohesive.twin.stability import (
     DELAY_ANALYSIS_MAX_ROBOTS,
     baseline_spectral_radius,
     delay_margin_steps,
-    dsr_spectral_radius,
     settling_time,
     stale_force_spectral_radius,
 )

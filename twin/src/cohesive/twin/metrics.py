@@ -65,3 +65,42 @@ def largest_norm(vectors: Array) -> float:
     if values.ndim == 1:
         return float(np.max(np.abs(values)))
     return float(np.sqrt(np.max(np.einsum("ij,ij->i", values, values))))
+
+
+SETTLING_BAND = 0.02
+"""Settled means within 2 % of the step's size of the final position, and staying there."""
+
+
+class TrialMetrics:
+    """Per-sample D[m] and largest force, the largest speed and the 2 % settling time, from
+    positions [m] and forces [N] observed once per δt, in order (simulator and launcher)."""
+
+    def __init__(self, target: Array, dt: float, samples: int) -> None:
+        self.dt = dt
+        self._target = np.asarray(target, dtype=np.float64)
+        self._band = SETTLING_BAND * float(np.linalg.norm(self._target))
+        self.deformation = np.empty(samples)
+        self.largest_force = np.empty(samples)
+        self.max_speed = 0.0
+        self.count = 0
+        self._last_outside = -1
+        self._previous: Array | None = None
+
+    def observe(self, positions: Array, forces: Array) -> None:
+        """Add sample m = ``count`` (shape (n, 3) each)."""
+        m = self.count
+        self.deformation[m] = deformation(positions)
+        self.largest_force[m] = largest_norm(forces)
+        if largest_norm(positions - self._target) > self._band:
+            self._last_outside = m
+        if self._previous is not None:
+            self.max_speed = max(self.max_speed, largest_norm(positions - self._previous) / self.dt)
+        self._previous = positions
+        self.count += 1
+
+    @property
+    def settling_time(self) -> float | None:
+        """Time [s] from which every robot stays within the band; None if the last one isn't."""
+        if self._last_outside == self.count - 1:
+            return None
+        return (self._last_outside + 1) * self.dt

@@ -18,15 +18,12 @@ import numpy.typing as npt
 
 from cohesive.agent.laws import baseline_update, dsr_update
 from cohesive.protocols.scenario import Law
-from cohesive.twin.metrics import deformation, largest_norm
+from cohesive.twin.metrics import TrialMetrics
 from cohesive.twin.network import Network
 
 Array = npt.NDArray[np.float64]
 Progress = Callable[[int, int], None]
 """Called as progress(step, steps) from the simulating thread."""
-
-SETTLING_BAND = 0.02
-"""Settled means within 2 % of the step's size of the final position, and staying there."""
 
 
 @dataclass(frozen=True)
@@ -92,24 +89,16 @@ def simulate(
     past = law.delay_steps if law.kind == "dsr" else 1
     positions: deque[Array] = deque([np.zeros((n, 3))] * (past + 1), maxlen=past + 1)
     forces: deque[Array] = deque([np.zeros((n, 3))] * (stale_steps + past + 1))
-    target = source[-1]
-    band = SETTLING_BAND * float(np.linalg.norm(target))
-    trace_d = np.empty(steps + 1)
-    trace_f = np.empty(steps + 1)
+    metrics = TrialMetrics(source[-1], dt, steps + 1)
     recorded = np.empty((steps + 1, n, 3)) if record else None
-    max_speed = 0.0
-    last_outside = -1
     report_every = max(1, steps // 100)
     for m in range(steps + 1):
         y = positions[-1]
         forces.append(network.forces(y))
         forces.popleft()
-        trace_d[m] = deformation(y)
-        trace_f[m] = largest_norm(forces[-1])
+        metrics.observe(y, forces[-1])
         if recorded is not None:
             recorded[m] = y
-        if largest_norm(y - target) > band:
-            last_outside = m
         if m == steps:
             break
         sensed = forces[-1 - stale_steps]
@@ -128,20 +117,18 @@ def simulate(
             )
         else:
             y_next = baseline_update(y, sensed, pinning, source[m], _gain(law.gamma, "gamma"))
-        max_speed = max(max_speed, largest_norm(y_next - y) / dt)
         positions.append(y_next)
         if progress is not None and m % report_every == 0:
             progress(m, steps)
-    settled = None if last_outside == steps else (last_outside + 1) * dt
     return SimResult(
         law=law.kind,
         steps=steps,
         dt=dt,
-        deformation=trace_d,
-        largest_force=trace_f,
+        deformation=metrics.deformation,
+        largest_force=metrics.largest_force,
         source=source,
-        max_speed_m_s=max_speed,
-        settling_time_s=settled,
+        max_speed_m_s=metrics.max_speed,
+        settling_time_s=metrics.settling_time,
         positions=recorded,
     )
 

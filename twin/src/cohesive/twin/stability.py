@@ -1,5 +1,5 @@
-"""Stability and settling of both laws: spectral radii, Eq. 8 settling times, Eq. 15 roots,
-and the loop under stale force readings (the delay margin).
+"""Stability and settling of both laws: spectral radii, Eq. 8 settling times, and the loop
+under stale force readings (the delay margin). The Eq. 15 roots live in cohesive.agent.gains.
 
 Pure numerics over eigenvalues λ [N/m] and gains; no I/O.
 """
@@ -31,37 +31,6 @@ def settling_time(spectral_radius: float, dt: float) -> float:
 def baseline_spectral_radius(gamma: float, lambdas: Array) -> float:
     """max_j |1 − γ λ_j| for the baseline (Eq. 4): the slowest mode's decay per step."""
     return float(np.max(np.abs(1.0 - gamma * np.asarray(lambdas))))
-
-
-def dsr_roots(
-    lambdas: Array, alpha: float, beta: float, dt: float, delay_steps: int = 1
-) -> npt.NDArray[np.complex128]:
-    """Characteristic roots of the DSR law per eigenvalue; shape (len(λ), N + 1).
-
-    For N = 1 this is Eq. 15: z² − (1 − αβδtλ + 1 − βλ) z + (1 − βλ) = 0. For the N-step delay
-    of Remark 3: z^{N+1} − (1 − αβδtλ + (1 − βλ)/N) z^N + (1 − βλ)/N = 0.
-    """
-    lam = np.asarray(lambdas, dtype=np.float64)
-    damping = (1.0 - beta * lam) / delay_steps
-    linear = 1.0 - alpha * beta * dt * lam + damping
-    if delay_steps == 1:
-        disc = np.sqrt((linear * linear - 4.0 * damping).astype(np.complex128))
-        return np.stack([(linear + disc) / 2.0, (linear - disc) / 2.0], axis=1)
-    roots = np.empty((lam.size, delay_steps + 1), dtype=np.complex128)
-    for j in range(lam.size):
-        poly = np.zeros(delay_steps + 2)
-        poly[0] = 1.0
-        poly[1] = -linear[j]
-        poly[-1] = damping[j]
-        roots[j] = np.roots(poly)
-    return roots
-
-
-def dsr_spectral_radius(
-    lambdas: Array, alpha: float, beta: float, dt: float, delay_steps: int = 1
-) -> float:
-    """Largest root magnitude of the DSR law over all modes; < 1 iff stable."""
-    return float(np.max(np.abs(dsr_roots(lambdas, alpha, beta, dt, delay_steps))))
 
 
 def stale_force_spectral_radius(

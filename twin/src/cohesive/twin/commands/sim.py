@@ -47,8 +47,9 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     """Run ``cohesive sim``; returns the exit code."""
     import msgspec
 
+    from cohesive.agent.gains import check_law, file_origins
     from cohesive.agent.trajectory import filtered_step
-    from cohesive.twin.law_check import checked_law, file_origins, load_network
+    from cohesive.twin.law_check import load_network
     from cohesive.twin.simulate import simulate
 
     scenario, network = load_network(args.scenario)
@@ -60,7 +61,8 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             origin[name] = f"--{name}"
     law = msgspec.structs.replace(scenario.law, **overrides)
     kinds = ["baseline", "dsr"] if args.compare else [args.law or law.kind]
-    laws = [checked_law(law, network.spectrum, scenario.dt, origin, kind) for kind in kinds]
+    modes = network.spectrum.modes()
+    laws = [check_law(law, modes, scenario.dt, origin, kind) for kind in kinds]
     duration = args.duration or scenario.trajectory.duration
     steps = max(1, round(duration / scenario.dt))
     trajectory = scenario.trajectory

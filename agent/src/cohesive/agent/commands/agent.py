@@ -1,0 +1,70 @@
+"""Run one robot: read its sensors, apply the law every δt, command its velocity, publish.
+
+The agent declares a liveliness token, answers commands (goal, start, stop, set-law) on its
+command key and reports health once a second. With --driver sim it is a soft robot: an ideal
+actuator whose force sensor the twin feeds. --clock lockstep makes the twin the clock (tests and
+fast trials); realtime ticks on this machine's monotonic clock.
+
+examples:
+  cohesive agent scenarios/paper.toml --robot r1
+  cohesive agent scenarios/paper.toml --robot r2 --clock lockstep --connect tcp/127.0.0.1:7447
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import TextIO
+
+from cohesive.protocols.session import add_network_arguments
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags of ``cohesive agent``."""
+    parser.add_argument("scenario", metavar="SCENARIO", help="scenario file (TOML)")
+    parser.add_argument("--robot", required=True, metavar="ID", help="which robot this is")
+    parser.add_argument(
+        "--driver", choices=["sim"], default="sim", help="sim: a soft robot fed by the twin"
+    )
+    parser.add_argument("--clock", choices=["realtime", "lockstep"], default="realtime")
+    parser.add_argument("--law", choices=["baseline", "dsr"], help="default: the scenario's")
+    add_network_arguments(parser)
+
+
+def run(args: argparse.Namespace, out: TextIO) -> int:
+    """Run ``cohesive agent`` until stopped; returns the exit code."""
+    from cohesive.agent.clock import FakeClock, MonotonicClock
+    from cohesive.agent.drivers import HeldForce, SimDriver
+    from cohesive.agent.gains import check_law, file_origins, pinned_eigenvalues
+    from cohesive.agent.loop import AgentLoop
+    from cohesive.agent.process import stop_on_signals
+    from cohesive.agent.sensing import QueriedForce
+    from cohesive.agent.transport import ZenohTransport
+    from cohesive.protocols.errors import UserError
+    from cohesive.protocols.scenario import load_scenario
+    from cohesive.protocols.session import network_options, open_session
+
+    scenario = load_scenario(args.scenario)
+    if args.robot not in scenario.robot_ids:
+        raise UserError(
+            f"--robot: {args.robot!r} is not in {args.scenario}; robots: "
+            f"{', '.join(scenario.robot_ids)}"
+        )
+    lambdas = pinned_eigenvalues(scenario)
+    law = check_law(scenario.law, lambdas, scenario.dt, file_origins(args.scenario), args.law)
+    options = network_options(args)
+    lockstep = args.clock == "lockstep"
+    with open_session(options, "client") as session:
+        clock = FakeClock() if lockstep else MonotonicClock()
+        held = HeldForce() if lockstep else None
+        forces = held or QueriedForce(session, options.fleet, args.robot, scenario.dt / 2)
+        with (
+            ZenohTransport(session, options.fleet, args.robot, lockstep) as transport,
+            SimDriver(clock, forces) as driver,
+        ):
+            loop = AgentLoop(scenario, args.robot, law, lambdas, driver, clock, transport, held)
+            with stop_on_signals(loop.stop):
+                if lockstep:
+                    loop.run_lockstep()
+                else:
+                    loop.run_realtime()
+    return 0

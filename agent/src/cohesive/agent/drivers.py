@@ -1,0 +1,158 @@
+"""The robot interface the loop drives, and the soft robot (simulated actuator and sensor).
+
+A driver connects, reads (position and force, with the time of the reading), commands a
+velocity for a duration and returns what it actually sent (after clamping), stops and closes; it
+is a context manager. A command is position-target: the robot moves at the velocity for the
+duration and then holds where it arrived, so an update that starts late finds the robot on its
+target rather than past it. The serial driver for real microcontrollers implements the same
+interface.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from types import TracebackType
+from typing import Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from cohesive.agent.clock import Clock
+
+Array = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Reading:
+    """One sample of the robot's sensors."""
+
+    time: float
+    """When it was taken, on the loop's clock [s]."""
+    position: Array
+    """Displacement from home [m; world frame], shape (3,)."""
+    force: Array | None
+    """Force the object exerts [N; world frame], or None when no fresh reading exists."""
+    age: float = 0.0
+    """How long obtaining the force took [s] (0 for a local sensor)."""
+
+
+class Driver(Protocol):
+    """What the agent loop needs from a robot."""
+
+    def connect(self) -> None:
+        """Open the link; idempotent."""
+        ...
+
+    def read(self) -> Reading:
+        """Sample position and force now."""
+        ...
+
+    def command(self, velocity: Array, duration: float) -> Array:
+        """Move at ``velocity`` [m/s] for ``duration`` [s], then hold; returns the velocity
+        actually sent (after clamping)."""
+        ...
+
+    def stop(self) -> None:
+        """Command zero velocity at once."""
+        ...
+
+    def close(self) -> None:
+        """Stop and release the link."""
+        ...
+
+    def __enter__(self) -> Driver: ...
+
+    def __exit__(
+        self,
+        kind: type[BaseException] | None,
+        error: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None: ...
+
+
+class ForceSource(Protocol):
+    """Where a soft robot's force sensor gets its value: the twin."""
+
+    def sense(self, position: Array) -> tuple[Array, float] | None:
+        """The force [N] at this instant for the robot at ``position`` [m], and how long getting
+        it took [s]; None when no fresh value is available."""
+        ...
+
+
+class HeldForce:
+    """A force set from outside before each reading (lockstep: the twin's tick)."""
+
+    def __init__(self) -> None:
+        self.value: Array | None = None
+
+    def sense(self, position: Array) -> tuple[Array, float] | None:
+        """The held value, consumed: each tick's force is read once."""
+        value, self.value = self.value, None
+        return None if value is None else (value, 0.0)
+
+
+class SimDriver:
+    """A soft robot: an ideal actuator that moves at the commanded velocity for the commanded
+    duration and then holds, and a force sensor fed by ``forces``. Optional ``max_speed`` [m/s]
+    clamps the speed as a real velocity loop would. Call it from the loop's thread only."""
+
+    def __init__(self, clock: Clock, forces: ForceSource, max_speed: float | None = None) -> None:
+        self._clock = clock
+        self._forces = forces
+        self._max_speed = max_speed
+        self._origin = np.zeros(3)
+        self._since = clock.now()
+        self._velocity = np.zeros(3)
+        self._duration = 0.0
+
+    def connect(self) -> None:
+        """Nothing to open."""
+
+    def position(self) -> Array:
+        """Where the ideal actuator is now [m]."""
+        moving = min(max(self._clock.now() - self._since, 0.0), self._duration)
+        return self._origin + self._velocity * moving
+
+    def read(self) -> Reading:
+        """Position now, and the force the source gives for it."""
+        when = self._clock.now()
+        position = self.position()
+        sensed = self._forces.sense(position)
+        if sensed is None:
+            return Reading(when, position, None)
+        force, age = sensed
+        return Reading(when, position, force, age)
+
+    def command(self, velocity: Array, duration: float) -> Array:
+        """Move at ``velocity`` [m/s] for ``duration`` [s] from now, then hold; returns the
+        velocity after clamping."""
+        sent = np.asarray(velocity, dtype=np.float64)
+        if self._max_speed is not None:
+            speed = float(np.linalg.norm(sent))
+            if speed > self._max_speed:
+                sent = sent * (self._max_speed / speed)
+        self._origin = self.position()
+        self._since = self._clock.now()
+        self._velocity = sent
+        self._duration = duration
+        return sent
+
+    def stop(self) -> None:
+        """Hold where it is."""
+        self.command(np.zeros(3), 0.0)
+
+    def close(self) -> None:
+        """Stop; there is no link to release."""
+        self.stop()
+
+    def __enter__(self) -> SimDriver:
+        self.connect()
+        return self
+
+    def __exit__(
+        self,
+        kind: type[BaseException] | None,
+        error: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()

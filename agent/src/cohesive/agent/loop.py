@@ -1,0 +1,310 @@
+"""The agent loop: read the driver, apply the law, command, publish. One thread, no waiting on
+the network in real time.
+
+Real time ticks on the injected clock with absolute deadlines (t0 + m·δt, no drift); an update
+that starts a whole period late counts as an overrun and the loop skips to the next deadline.
+Lockstep ticks when the twin's Tick arrives instead. Either way commands (goal, start, stop,
+set-law) are validated and answered between updates, and health goes out once a second.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import threading
+from collections import Counter
+
+import numpy as np
+import numpy.typing as npt
+
+from cohesive.agent.clock import Clock, FakeClock
+from cohesive.agent.controller import Controller, SourceFilter
+from cohesive.agent.drivers import Driver, HeldForce, Reading
+from cohesive.agent.gains import GainError, check_law
+from cohesive.agent.transport import Inbound, Transport
+from cohesive.protocols.messages import (
+    Command,
+    CommandReply,
+    Health,
+    MessageError,
+    RobotState,
+    Tick,
+    decode,
+)
+from cohesive.protocols.scenario import Law, Scenario
+
+Array = npt.NDArray[np.float64]
+
+STALE_READINGS = 2
+"""Consecutive missing force readings (more than δt without one) that trigger a safe stop."""
+HEALTH_PERIOD = 1.0
+"""Seconds between health reports."""
+MIN_REMAINING = 0.25
+"""A command lasts at least this fraction of δt, so a late update never asks for a burst."""
+
+
+def _percentile(values: list[float], q: float) -> float:
+    return float(np.percentile(values, q)) if values else 0.0
+
+
+def _vector(value: Array) -> tuple[float, float, float]:
+    return (float(value[0]), float(value[1]), float(value[2]))
+
+
+class AgentLoop:
+    """One robot's loop. Construct, then ``run_realtime`` or ``run_lockstep`` until ``stop``."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        robot_id: str,
+        law: Law,
+        lambdas: Array,
+        driver: Driver,
+        clock: Clock,
+        transport: Transport,
+        held_force: HeldForce | None = None,
+    ) -> None:
+        robot = next(r for r in scenario.robots if r.id == robot_id)
+        self.scenario = scenario
+        self.robot_id = robot_id
+        self.controller = Controller(scenario.dt, robot.leader_stiffness or 0.0, law)
+        self.source = (
+            SourceFilter(scenario.trajectory.cutoff, scenario.dt)
+            if robot.leader_stiffness is not None
+            else None
+        )
+        self._lambdas = lambdas
+        self.driver = driver
+        self.clock = clock
+        self.transport = transport
+        self._held_force = held_force
+        self.stop_event = threading.Event()
+        self.running = False
+        self.fault = ""
+        self.steps = 0
+        self.dropped: Counter[str] = Counter()
+        self._misses = 0
+        self._velocity = np.zeros(3)
+        self._hold_after = 0.0
+        self._command_end = clock.now()
+        self._jitter: list[float] = []
+        self._ages: list[float] = []
+        self._periods: list[float] = []
+        self._overruns = 0
+        self._last_start: float | None = None
+        self._last_health = clock.now()
+
+    def stop(self) -> None:
+        """Ask the loop to end after the current update (any thread)."""
+        self.stop_event.set()
+
+    # --- commands -----------------------------------------------------------------------
+
+    def _handle_command(self, item: Inbound) -> None:
+        try:
+            command = decode(item.payload, Command)
+        except MessageError as exc:
+            self.dropped["command"] += 1
+            self.transport.reply(
+                item, CommandReply(robot=self.robot_id, accepted=False, reason=str(exc))
+            )
+            return
+        reason = self._apply(command)
+        self.transport.reply(
+            item, CommandReply(robot=self.robot_id, accepted=not reason, reason=reason)
+        )
+
+    def _apply(self, command: Command) -> str:
+        """Apply a valid command; returns why it was refused, or "" when accepted."""
+        if command.kind == "goal":
+            if command.goal is None:
+                return "goal: a goal command needs goal = [x, y, z] [m]"
+            if not self.scenario.workspace.contains(command.goal):
+                ws = self.scenario.workspace
+                return (
+                    f"goal: {list(command.goal)} m is outside the workspace "
+                    f"{list(ws.lower)} … {list(ws.upper)} m"
+                )
+            if self.source is not None:
+                self.source.goal = np.array(command.goal, dtype=np.float64)
+            return ""
+        if command.kind == "start":
+            if not self.running:
+                self.controller.reset()
+            self.running = True
+            return ""
+        if command.kind == "stop":
+            self.running = False
+            self._hold()
+            return ""
+        if command.law is None:
+            return 'set_law: needs law = "dsr" or "baseline"'
+        try:
+            check_law(
+                self.controller.law, self._lambdas, self.scenario.dt, _command_origin(), command.law
+            )
+        except GainError as exc:
+            return str(exc)
+        self.controller.set_law(command.law)
+        return ""
+
+    def _drain(self, block_for: float | None = None) -> Inbound | None:
+        """Handle queued commands; return the first tick found (lockstep), if any."""
+        try:
+            item = (
+                self.transport.inbox.get(timeout=block_for)
+                if block_for
+                else self.transport.inbox.get_nowait()
+            )
+        except queue.Empty:
+            return None
+        while True:
+            if item.kind == "command":
+                self._handle_command(item)
+            else:
+                return item
+            try:
+                item = self.transport.inbox.get_nowait()
+            except queue.Empty:
+                return None
+
+    # --- one update ---------------------------------------------------------------------
+
+    def _update(self, step: int, reading: Reading, deadline: float | None) -> None:
+        """One update from ``reading``. ``deadline`` is when the next reading is due (real
+        time): the command then takes the robot from wherever it is when the command goes out
+        to its target by that instant, where it holds. None in lockstep, where no time passes
+        between reading and command."""
+        origin = reading.position
+        if reading.force is None:
+            self._misses += 1
+            if self._misses >= STALE_READINGS and not self.fault:
+                self.fault = "stale force reading"
+                self._hold()
+            self._publish(step, reading, np.zeros(3), origin)
+            return
+        self._ages.append(reading.age)
+        self._misses = 0
+        if self.fault:
+            self.fault = ""
+            self.controller.reset()
+        if not self.running:
+            self._hold()
+            self._publish(step, reading, reading.force, origin)
+            return
+        source = 0.0 if self.source is None else self.source.value
+        velocity = self.controller.update(reading.position, reading.force, source)
+        if self.source is not None:
+            self.source.advance()
+        duration = self.scenario.dt
+        if deadline is not None:
+            now = self.clock.now()
+            moved = max(min(now, self._command_end) - reading.time, 0.0)
+            origin = reading.position + self._velocity * moved
+            duration = max(deadline - now, MIN_REMAINING * self.scenario.dt)
+            target = reading.position + velocity * self.scenario.dt
+            velocity = (target - origin) / duration
+        self._velocity = self.driver.command(velocity, duration)
+        self._hold_after = duration
+        self._command_end = self.clock.now() + duration
+        self._publish(step, reading, reading.force, origin)
+
+    def _hold(self) -> None:
+        self._velocity = self.driver.command(np.zeros(3), 0.0)
+        self._hold_after = 0.0
+        self._command_end = self.clock.now()
+
+    def _publish(self, step: int, reading: Reading, force: Array, origin: Array) -> None:
+        source = None if self.source is None else _vector(self.source.value)
+        self.transport.publish_state(
+            RobotState(
+                robot=self.robot_id,
+                step=step,
+                time=reading.time,
+                position=_vector(reading.position),
+                origin=_vector(origin),
+                force=_vector(force),
+                velocity=_vector(self._velocity),
+                hold_after=self._hold_after,
+                source=source,
+                law=self.controller.law.kind,
+                running=self.running and not self.fault,
+                fault=self.fault,
+            )
+        )
+        self.steps += 1
+
+    def _maybe_health(self) -> None:
+        now = self.clock.now()
+        if now - self._last_health < HEALTH_PERIOD:
+            return
+        self._last_health = now
+        self.transport.publish_health(
+            Health(
+                robot=self.robot_id,
+                steps=self.steps,
+                period_mean_ms=1e3 * float(np.mean(self._periods)) if self._periods else 0.0,
+                jitter_p50_ms=1e3 * _percentile(self._jitter, 50),
+                jitter_p99_ms=1e3 * _percentile(self._jitter, 99),
+                overruns=self._overruns,
+                sensing_age_p99_ms=1e3 * _percentile(self._ages, 99),
+                dropped=dict(self.dropped),
+                fault=self.fault,
+            )
+        )
+        self._jitter.clear()
+        self._ages.clear()
+        self._periods.clear()
+
+    # --- the two clocks -----------------------------------------------------------------
+
+    def run_realtime(self) -> None:
+        """Tick every δt on the clock, with absolute deadlines, until ``stop``."""
+        dt = self.scenario.dt
+        start = self.clock.now()
+        index = 0
+        while not self.stop_event.is_set():
+            deadline = start + index * dt
+            self.clock.sleep_until(deadline)
+            began = self.clock.now()
+            late = began - deadline
+            if late >= dt:
+                skipped = math.floor(late / dt)
+                self._overruns += skipped
+                index += skipped
+                deadline = start + index * dt
+            self._jitter.append(abs(began - deadline))
+            if self._last_start is not None:
+                self._periods.append(began - self._last_start)
+            self._last_start = began
+            self._drain()
+            self._update(self.steps, self.driver.read(), deadline + dt)
+            self._maybe_health()
+            index += 1
+
+    def run_lockstep(self, poll: float = 0.1) -> None:
+        """Update once per Tick from the twin, until ``stop``; the tick carries the force."""
+        if self._held_force is None or not isinstance(self.clock, FakeClock):
+            raise ValueError("lockstep needs a FakeClock and the HeldForce the driver senses")
+        dt = self.scenario.dt
+        while not self.stop_event.is_set():
+            item = self._drain(block_for=poll)
+            self._maybe_health()
+            if item is None:
+                continue
+            try:
+                tick = decode(item.payload, Tick)
+            except MessageError:
+                self.dropped["tick"] += 1
+                continue
+            force = tick.forces.get(self.robot_id)
+            if force is None:
+                continue
+            self._held_force.value = np.array(force, dtype=np.float64)
+            self.clock.set(tick.step * dt)
+            self._update(tick.step, self.driver.read(), None)
+
+
+def _command_origin() -> dict[str, str]:
+    return {name: f"set_law: law.{name}" for name in ("alpha", "beta", "gamma")}

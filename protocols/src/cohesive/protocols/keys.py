@@ -1,0 +1,88 @@
+"""Zenoh key expressions: every key is built here, under ``cohesive/<fleet>/…``.
+
+The fleet name is in every key, so several trials share one network without crosstalk.
+
+| key | publisher → subscriber | message |
+| --- | --- | --- |
+| robot/<id>/state | agent → twin, recorder, viewer | RobotState, every update |
+| robot/<id>/health | agent → launcher, recorder | Health, once a second |
+| robot/<id>/command | operator → agent (query) | Command → CommandReply |
+| robot/<id>/alive | agent (liveliness token) | presence |
+| robot/<id>/coupling | twin → hardware agent | SensedForce, emulated physics |
+| twin/sense/<id> | soft agent → twin (query) | SenseRequest → SensedForce |
+| twin/tick | twin → agents (lockstep) | Tick |
+| twin/snapshot | twin → launcher, recorder, viewer | Snapshot, every step |
+| twin/status | twin → launcher | TwinStatus |
+| twin/command | launcher → twin (query) | Command → CommandReply |
+| twin/alive | twin (liveliness token) | presence |
+"""
+
+from __future__ import annotations
+
+import re
+
+from cohesive.protocols.errors import UserError
+
+ROOT = "cohesive"
+DEFAULT_FLEET = "default"
+_NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+
+
+def check_fleet(fleet: str) -> str:
+    """The fleet name if it can stand in a key; UserError otherwise."""
+    if not _NAME.match(fleet):
+        raise UserError(f"--fleet: {fleet!r} is not allowed; use 1–64 letters, digits, '-' or '_'")
+    return fleet
+
+
+def robot(fleet: str, robot_id: str, leaf: str) -> str:
+    """``cohesive/<fleet>/robot/<id>/<leaf>``; leaf is state, health, command, alive, coupling."""
+    return f"{ROOT}/{fleet}/robot/{robot_id}/{leaf}"
+
+
+def robot_state(fleet: str, robot_id: str) -> str:
+    """Where an agent publishes its state every update."""
+    return robot(fleet, robot_id, "state")
+
+
+def robot_health(fleet: str, robot_id: str) -> str:
+    """Where an agent publishes its timing and counters once a second."""
+    return robot(fleet, robot_id, "health")
+
+
+def robot_command(fleet: str, robot_id: str) -> str:
+    """The queryable through which a robot takes operator commands."""
+    return robot(fleet, robot_id, "command")
+
+
+def robot_alive(fleet: str, robot_id: str) -> str:
+    """A robot's liveliness token."""
+    return robot(fleet, robot_id, "alive")
+
+
+def robot_coupling(fleet: str, robot_id: str) -> str:
+    """Emulated spring force on a hardware robot from springs with a virtual end."""
+    return robot(fleet, robot_id, "coupling")
+
+
+def every_robot(fleet: str, leaf: str) -> str:
+    """``cohesive/<fleet>/robot/*/<leaf>``: the same leaf of every robot."""
+    return robot(fleet, "*", leaf)
+
+
+def robot_of(key: str) -> str | None:
+    """The robot id in a ``cohesive/<fleet>/robot/<id>/…`` key, else None."""
+    parts = key.split("/")
+    if len(parts) >= 5 and parts[0] == ROOT and parts[2] == "robot":
+        return parts[3]
+    return None
+
+
+def twin(fleet: str, leaf: str) -> str:
+    """``cohesive/<fleet>/twin/<leaf>``; leaf is tick, snapshot, status, command, alive."""
+    return f"{ROOT}/{fleet}/twin/{leaf}"
+
+
+def twin_sense(fleet: str, robot_id: str) -> str:
+    """The twin's queryable that senses a soft robot's force at the instant of the reading."""
+    return f"{ROOT}/{fleet}/twin/sense/{robot_id}"

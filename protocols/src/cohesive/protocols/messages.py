@@ -1,0 +1,194 @@
+"""Message types on the network: typed, versioned msgpack structs, validated on receipt.
+
+Every physical field states its unit and frame. ``decode`` is the only way in: a payload that is
+not the expected struct, has a non-finite number or another version raises ``MessageError``,
+which receivers count and drop, so that nothing malformed reaches the control law.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any, Literal, TypeVar
+
+import msgspec
+
+from cohesive.protocols.scenario import LawKind
+
+VERSION = 1
+"""Bumped on any incompatible change; receivers drop other versions."""
+
+Vector3 = tuple[float, float, float]
+RobotId = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
+
+
+class Message(msgspec.Struct, frozen=True, kw_only=True):
+    """Base of every message: carries the protocol version."""
+
+    v: int = VERSION
+
+
+class RobotState(Message, frozen=True, kw_only=True):
+    """One robot's update m, published by its agent right after commanding it."""
+
+    robot: RobotId
+    step: int
+    """Update index m (counts from 0 at the agent's first update)."""
+    time: float
+    """Agent's monotonic clock at the reading [s]."""
+    position: Vector3
+    """Measured displacement y_k[m] from home at the reading [m; world frame]."""
+    origin: Vector3
+    """Displacement when the velocity command went out; the robot moves on from here at
+    ``velocity`` [m; world frame]. Equals ``position`` when no time passed (lockstep)."""
+    force: Vector3
+    """Force reading f_k[m] the law used, coupling included [N; world frame]."""
+    velocity: Vector3
+    """Velocity commanded from ``origin`` [m/s; world frame]."""
+    hold_after: float
+    """The command lasts this long after it went out; then the robot holds [s]."""
+    source: Vector3 | None = None
+    """Virtual-source displacement y_d[m] for a leader, None for a follower [m; world frame]."""
+    law: LawKind
+    running: bool
+    """False while stopped or faulted (velocity is then zero)."""
+    fault: str = ""
+    """Why the robot is in a safe stop, empty when healthy."""
+
+
+class Tick(Message, frozen=True, kw_only=True):
+    """Lockstep: the twin's step m, with the sensed force for every soft robot."""
+
+    step: int
+    forces: dict[str, Vector3]
+    """Robot id → spring force f_k[m] at the positions of step m [N; world frame]."""
+
+
+class SenseRequest(Message, frozen=True, kw_only=True):
+    """Real time: a soft robot's force reading, asked at the instant of reading."""
+
+    robot: RobotId
+    position: Vector3
+    """The robot's own measured displacement at this instant [m; world frame]."""
+
+
+class SensedForce(Message, frozen=True, kw_only=True):
+    """A force for one robot: its simulated sensor, or emulated coupling to virtual robots.
+
+    ``kind = "coupling"`` is emulated physics (springs whose other end is a virtual robot),
+    added to a hardware robot's measured force; it is not robot-to-robot communication.
+    """
+
+    robot: RobotId
+    kind: Literal["sensor", "coupling"]
+    force: Vector3
+    """[N; world frame]"""
+    neighbour_age: float
+    """Oldest neighbour state used, relative to this reading [s]."""
+
+
+class Command(Message, frozen=True, kw_only=True):
+    """An operator command; the receiving robot validates it and answers a CommandReply."""
+
+    kind: Literal["goal", "start", "stop", "set_law"]
+    goal: Vector3 | None = None
+    """For "goal": the virtual source's displacement to move to [m; world frame]."""
+    law: LawKind | None = None
+    """For "set_law"."""
+
+
+class CommandReply(Message, frozen=True, kw_only=True):
+    """Whether a robot (or the twin) accepted a command, and why not."""
+
+    robot: str
+    accepted: bool
+    reason: str = ""
+
+
+class Health(Message, frozen=True, kw_only=True):
+    """An agent's loop timing and counters over the last second."""
+
+    robot: RobotId
+    steps: int
+    """Updates done so far."""
+    period_mean_ms: float
+    jitter_p50_ms: float
+    """|actual − scheduled| start of an update, median [ms]."""
+    jitter_p99_ms: float
+    overruns: int
+    """Updates that started a whole period or more late (then skipped to the next deadline)."""
+    sensing_age_p99_ms: float
+    """Time from asking for a reading to having it, 99th percentile [ms]."""
+    dropped: dict[str, int]
+    """Malformed messages dropped so far, per key kind."""
+    fault: str = ""
+
+
+class Snapshot(Message, frozen=True, kw_only=True):
+    """The whole network at one twin step; arrays are little-endian float64, n × 3, row-major."""
+
+    step: int
+    time: float
+    """Twin clock [s] (lockstep: m·δt)."""
+    positions: bytes
+    """Displacements of every robot in scenario order [m; world frame]."""
+    forces: bytes
+    """Spring force on every robot [N; world frame]."""
+    deformation: float
+    """D[m] [m]."""
+    source: Vector3
+    """Virtual-source displacement y_d [m; world frame]."""
+
+
+class TwinStatus(Message, frozen=True, kw_only=True):
+    """The twin's phase, so a launcher knows when a trial has begun, ended or failed."""
+
+    phase: Literal["ready", "running", "done", "failed"]
+    agents: list[str]
+    """Robots run by agent processes."""
+    virtual: list[str]
+    """Robots the twin simulates."""
+    steps: int
+    reason: str = ""
+    dropped: dict[str, int] = msgspec.field(default_factory=dict)
+
+
+class MessageError(ValueError):
+    """A payload that is not a valid message of the expected type and version."""
+
+
+T = TypeVar("T", bound=Message)
+_decoders: dict[type[Any], msgspec.msgpack.Decoder[Any]] = {}
+_encoder = msgspec.msgpack.Encoder()
+
+
+def encode(message: Message) -> bytes:
+    """The message as msgpack bytes."""
+    return _encoder.encode(message)
+
+
+def decode(payload: bytes, kind: type[T]) -> T:
+    """Decode and validate ``payload`` as ``kind``; MessageError when it is not one."""
+    decoder = _decoders.get(kind)
+    if decoder is None:
+        decoder = _decoders[kind] = msgspec.msgpack.Decoder(kind)
+    try:
+        message: T = decoder.decode(payload)
+    except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+        raise MessageError(f"not a {kind.__name__}: {exc}") from None
+    if message.v != VERSION:
+        raise MessageError(f"{kind.__name__} version {message.v}, expected {VERSION}")
+    if not _finite(msgspec.structs.astuple(message)):
+        raise MessageError(f"{kind.__name__} with a non-finite number")
+    return message
+
+
+def _finite(value: Any) -> bool:
+    if isinstance(value, float):
+        return math.isfinite(value)
+    if isinstance(value, tuple | list):
+        return all(_finite(item) for item in value)
+    if isinstance(value, dict):
+        return all(_finite(item) for item in value.values())
+    if isinstance(value, msgspec.Struct):
+        return _finite(msgspec.structs.astuple(value))
+    return True

@@ -1,0 +1,118 @@
+"""Run the digital twin: the object model, and every robot of the scenario that has no agent.
+
+The twin tracks agents through their liveliness tokens and simulates the rest, vectorised, with
+the same law code. It publishes a network snapshot every step (positions, forces, D[m], y_d).
+Lockstep: the twin is the clock and waits for every agent's state each step. Real time: robots
+move continuously; a soft robot's force is computed at the instant it reads it.
+
+examples:
+  cohesive twin scenarios/paper.toml --agents r1,r2 --clock lockstep
+  cohesive twin scenarios/paper.toml --agents none --duration 20
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+from typing import TextIO
+
+from cohesive.protocols.session import add_network_arguments
+from cohesive.twin.commands.flags import positive
+
+DISCOVERY = 1.0
+"""Without --agents, seconds spent listening for agents' tokens before the trial starts."""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags of ``cohesive twin``."""
+    parser.add_argument("scenario", metavar="SCENARIO", help="scenario file (TOML)")
+    parser.add_argument("--clock", choices=["realtime", "lockstep"], default="realtime")
+    parser.add_argument(
+        "--agents",
+        metavar="IDS",
+        help="robots run by agents: ID,ID… or none (default: those alive after 1 s)",
+    )
+    parser.add_argument("--law", choices=["baseline", "dsr"], help="default: the scenario's")
+    parser.add_argument("--duration", type=positive, metavar="S", help="default: the file's")
+    parser.add_argument(
+        "--timeout", type=positive, default=10.0, metavar="S", help="wait for agents [s]"
+    )
+    add_network_arguments(parser)
+
+
+def parse_ids(value: str, known: list[str], flag: str) -> list[str]:
+    """IDS as a list: "all", "none" or ID,ID…, each a robot of the scenario."""
+    from cohesive.protocols.errors import UserError
+
+    if value == "all":
+        return list(known)
+    if value == "none":
+        return []
+    ids = [part.strip() for part in value.split(",") if part.strip()]
+    unknown = [rid for rid in ids if rid not in known]
+    if unknown or not ids:
+        raise UserError(
+            f"{flag}: {', '.join(unknown) or repr(value)} not in the scenario; allowed: all, "
+            f"none or ids from {', '.join(known)}"
+        )
+    return ids
+
+
+def run(args: argparse.Namespace, out: TextIO) -> int:
+    """Run ``cohesive twin`` until the trial ends; returns the exit code."""
+    import zenoh
+
+    from cohesive.agent.clock import MonotonicClock
+    from cohesive.agent.gains import check_law, file_origins
+    from cohesive.agent.process import stop_on_signals
+    from cohesive.protocols import keys
+    from cohesive.protocols.session import network_options, open_session
+    from cohesive.twin.law_check import load_network
+    from cohesive.twin.node import LIVELINESS_QUEUE, TwinNode
+    from cohesive.twin.runtime import TrialError, Twin
+
+    scenario, network = load_network(args.scenario)
+    law = check_law(
+        scenario.law, network.spectrum.modes(), scenario.dt, file_origins(args.scenario), args.law
+    )
+    options = network_options(args)
+    duration = args.duration or scenario.trajectory.duration
+    steps = max(1, round(duration / scenario.dt))
+    with open_session(options, "client") as session:
+        if args.agents is None:
+            replies = session.liveliness().get(
+                keys.every_robot(options.fleet, "alive"),
+                handler=zenoh.handlers.FifoChannel(LIVELINESS_QUEUE),
+                timeout=DISCOVERY,
+            )
+            alive = {keys.robot_of(str(r.ok.key_expr)) for r in replies if r.ok is not None}
+            agents = [rid for rid in scenario.robot_ids if rid in alive]
+        else:
+            agents = parse_ids(args.agents, scenario.robot_ids, "--agents")
+        virtual = [rid for rid in scenario.robot_ids if rid not in agents]
+        clock = MonotonicClock()
+        with TwinNode(session, options.fleet, virtual, clock) as node:
+            twin = Twin(scenario, network, law, agents, node, clock, steps)
+            with stop_on_signals(twin.finished.set):
+                try:
+                    twin.wait_for_agents(args.timeout)
+                    twin.status("ready")
+                    twin.wait_for_start()
+                    twin.status("running")
+                    if args.clock == "lockstep":
+                        twin.run_lockstep(args.timeout)
+                    else:
+                        server = threading.Thread(target=twin.serve_sensing, name="sense")
+                        server.start()
+                        try:
+                            twin.run_realtime()
+                        finally:
+                            twin.finished.set()
+                            server.join()
+                except TrialError as exc:
+                    twin.status("failed", str(exc))
+                    print(f"cohesive twin: error: {exc}", file=sys.stderr)
+                    return 1
+                twin.status("done")
+    return 0

@@ -1,0 +1,328 @@
+"""``cohesive up``: one trial on this machine. It hosts the Zenoh router, starts one agent
+process per listed robot and the twin, sends the goal and start, watches the network state,
+and computes the trial's metrics from the snapshots it observed.
+
+Children are started with ``subprocess`` (never fork after a Zenoh session is open), each with
+its own log file; every exit path ends them: SIGTERM first, SIGKILL after a grace period.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from cohesive.protocols import keys
+from cohesive.protocols.errors import UserError
+from cohesive.protocols.messages import (
+    Command,
+    Health,
+    MessageError,
+    Snapshot,
+    TwinStatus,
+    decode,
+)
+from cohesive.protocols.scenario import Scenario
+from cohesive.protocols.session import NetworkOptions, open_session
+from cohesive.twin import operator
+from cohesive.twin.metrics import TrialMetrics
+
+STARTUP_TIMEOUT = 30.0
+"""Seconds for every child to come up (16 agents importing numpy on 2 cores take a while)."""
+GRACE = 5.0
+"""Seconds a child gets to exit after SIGTERM before SIGKILL."""
+
+
+class LaunchError(RuntimeError):
+    """The trial failed; the message says which robot or process and why."""
+
+
+@dataclass
+class Observed:
+    """What the launcher heard, filled by Zenoh callbacks (append only, under ``lock``)."""
+
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    snapshots: dict[int, Snapshot] = field(default_factory=dict)
+    health: dict[str, Health] = field(default_factory=dict)
+    jitter_p99_ms: float = 0.0
+    sensing_age_p99_ms: float = 0.0
+    status: TwinStatus | None = None
+    alive: set[str] = field(default_factory=set)
+    lost: list[str] = field(default_factory=list)
+    dropped: int = 0
+    changed: threading.Event = field(default_factory=threading.Event)
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What to launch."""
+
+    scenario_path: str
+    scenario: Scenario
+    agents: list[str]
+    clock: str
+    law: str
+    duration: float
+
+
+class Child:
+    """A child process with its log file."""
+
+    def __init__(self, name: str, argv: list[str], logs: Path) -> None:
+        self.name = name
+        self.log = logs / f"{name}.log"
+        handle = self.log.open("wb")
+        self.process = subprocess.Popen(
+            argv, stdin=subprocess.DEVNULL, stdout=handle, stderr=subprocess.STDOUT
+        )
+        handle.close()
+
+    def tail(self, lines: int = 5) -> str:
+        """The last lines the child printed."""
+        text = self.log.read_text(encoding="utf-8", errors="replace").strip().splitlines()
+        return " | ".join(text[-lines:])
+
+    def end(self) -> None:
+        """SIGTERM, then SIGKILL after the grace period; always reaps."""
+        if self.process.poll() is None:
+            self.process.terminate()
+            try:
+                self.process.wait(GRACE)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+
+
+def _command_argv(command: str, plan: Plan, endpoint: str, fleet: str) -> list[str]:
+    argv = [sys.executable, "-m", "cohesive.cli", command, plan.scenario_path]
+    argv += ["--clock", plan.clock, "--law", plan.law, "--connect", endpoint, "--fleet", fleet]
+    return argv
+
+
+class Launcher:
+    """Runs one trial. ``run`` returns the metrics; ``close`` ends everything."""
+
+    def __init__(
+        self, plan: Plan, options: NetworkOptions, progress: Callable[[str], None]
+    ) -> None:
+        self.plan = plan
+        self.options = options.for_router()
+        self.fleet = options.fleet
+        self.endpoint = self.options.listen[0]
+        self.progress = progress
+        self.observed = Observed()
+        self.children: list[Child] = []
+        self._logs = tempfile.TemporaryDirectory(prefix="cohesive-up-")
+        self._session: zenoh.Session | None = None
+        self._entities: list[Any] = []
+
+    # --- network observation ------------------------------------------------------------
+
+    def _open(self) -> zenoh.Session:
+        session = open_session(self.options, "router")
+        self._session = session
+        fleet = self.fleet
+        self._entities = [
+            session.declare_subscriber(keys.twin(fleet, "snapshot"), self._on_snapshot),
+            session.declare_subscriber(keys.twin(fleet, "status"), self._on_status),
+            session.declare_subscriber(keys.every_robot(fleet, "health"), self._on_health),
+            session.liveliness().declare_subscriber(
+                keys.every_robot(fleet, "alive"), self._on_alive, history=True
+            ),
+        ]
+        return session
+
+    def _on_snapshot(self, sample: zenoh.Sample) -> None:
+        try:
+            snapshot = decode(sample.payload.to_bytes(), Snapshot)
+        except MessageError:
+            with self.observed.lock:
+                self.observed.dropped += 1
+            return
+        with self.observed.lock:
+            self.observed.snapshots[snapshot.step] = snapshot
+
+    def _on_status(self, sample: zenoh.Sample) -> None:
+        try:
+            status = decode(sample.payload.to_bytes(), TwinStatus)
+        except MessageError:
+            with self.observed.lock:
+                self.observed.dropped += 1
+            return
+        with self.observed.lock:
+            self.observed.status = status
+        self.observed.changed.set()
+
+    def _on_health(self, sample: zenoh.Sample) -> None:
+        try:
+            health = decode(sample.payload.to_bytes(), Health)
+        except MessageError:
+            with self.observed.lock:
+                self.observed.dropped += 1
+            return
+        with self.observed.lock:
+            self.observed.health[health.robot] = health
+            if health.steps > 0:
+                self.observed.jitter_p99_ms = max(self.observed.jitter_p99_ms, health.jitter_p99_ms)
+                self.observed.sensing_age_p99_ms = max(
+                    self.observed.sensing_age_p99_ms, health.sensing_age_p99_ms
+                )
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        robot_id = keys.robot_of(str(sample.key_expr))
+        if robot_id is None:
+            return
+        with self.observed.lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.observed.alive.add(robot_id)
+            else:
+                self.observed.alive.discard(robot_id)
+                self.observed.lost.append(robot_id)
+        self.observed.changed.set()
+
+    # --- the trial ----------------------------------------------------------------------
+
+    def _check_children(self) -> None:
+        for child in self.children:
+            code = child.process.poll()
+            if code is not None and child.name != "twin":
+                raise LaunchError(
+                    f"robot {child.name}: its agent process exited (code {code}) during the "
+                    f"trial; its log: {child.tail()}"
+                )
+        with self.observed.lock:
+            lost = [rid for rid in self.observed.lost if rid in self.plan.agents]
+        if lost:
+            raise LaunchError(f"robot {lost[0]} left the trial (its agent is gone)")
+
+    def _wait(self, ready: Callable[[], str | None], what: str, timeout: float) -> None:
+        """Wait for ``ready`` to return "" (done); a string is a failure to raise."""
+        deadline = time.monotonic() + timeout
+        while True:
+            problem = ready()
+            if problem == "":
+                return
+            if problem:
+                raise LaunchError(problem)
+            self._check_children()
+            if time.monotonic() > deadline:
+                raise LaunchError(f"timed out after {timeout:g} s waiting for {what}")
+            self.observed.changed.wait(0.05)
+            self.observed.changed.clear()
+
+    def _agents_up(self) -> str | None:
+        with self.observed.lock:
+            return "" if set(self.plan.agents) <= self.observed.alive else None
+
+    def _twin_phase(self, *phases: str) -> Callable[[], str | None]:
+        def check() -> str | None:
+            twin = self.children[-1]
+            with self.observed.lock:
+                status = self.observed.status
+            if status is not None and status.phase == "failed":
+                return f"the twin failed: {status.reason}"
+            if status is not None and status.phase in phases:
+                return ""
+            code = twin.process.poll()
+            if code is not None:
+                return f"the twin exited (code {code}): {twin.tail()}"
+            return None
+
+        return check
+
+    def _command(self, session: zenoh.Session, command: Command) -> None:
+        replies = operator.send(session, self.fleet, command)
+        refused = [r for r in replies if not r.accepted]
+        if refused:
+            raise LaunchError(f"{refused[0].robot} refused {command.kind}: {refused[0].reason}")
+        answered = {r.robot for r in replies}
+        missing = [rid for rid in self.plan.scenario.robot_ids if rid not in answered]
+        if missing or "twin" not in answered:
+            raise LaunchError(f"no reply to {command.kind} from {', '.join(missing) or 'the twin'}")
+
+    def run(self) -> TrialMetrics:
+        """Launch, run and observe the trial; LaunchError names what went wrong."""
+        session = self._open()
+        logs = Path(self._logs.name)
+        plan = self.plan
+        for robot_id in plan.agents:
+            argv = [*_command_argv("agent", plan, self.endpoint, self.fleet), "--robot", robot_id]
+            self.children.append(Child(robot_id, argv, logs))
+        self.progress(f"starting {len(plan.agents)} agents")
+        self._wait(self._agents_up, "the agents' liveliness tokens", STARTUP_TIMEOUT)
+        twin_argv = _command_argv("twin", plan, self.endpoint, self.fleet)
+        twin_argv += ["--agents", ",".join(plan.agents) or "none", "--duration", str(plan.duration)]
+        self.children.append(Child("twin", twin_argv, logs))
+        self._wait(self._twin_phase("ready"), "the twin", STARTUP_TIMEOUT)
+        self._command(session, Command(kind="goal", goal=plan.scenario.trajectory.step))
+        self._command(session, Command(kind="start"))
+        steps = max(1, round(plan.duration / plan.scenario.dt))
+        self.progress(f"running {steps} steps ({plan.clock})")
+        twin = self.children[-1]
+        next_report = time.monotonic() + 1.0
+        while True:
+            status = self._twin_phase("done")()
+            if status == "":
+                break
+            if status:
+                raise LaunchError(status)
+            self._check_children()
+            if time.monotonic() >= next_report:
+                with self.observed.lock:
+                    seen = len(self.observed.snapshots)
+                self.progress(f"step {seen}/{steps + 1}")
+                next_report += 1.0
+            self.observed.changed.wait(0.05)
+            self.observed.changed.clear()
+        twin.process.wait(GRACE)
+        return self._metrics(steps)
+
+    def _metrics(self, steps: int) -> TrialMetrics:
+        with self.observed.lock:
+            snapshots = dict(self.observed.snapshots)
+        missing = [m for m in range(steps + 1) if m not in snapshots]
+        if missing:
+            raise LaunchError(
+                f"{len(missing)} of {steps + 1} network snapshots were not received "
+                f"(first missing: step {missing[0]})"
+            )
+        scenario = self.plan.scenario
+        n = len(scenario.robots)
+        metrics = TrialMetrics(np.array(scenario.trajectory.step), scenario.dt, steps + 1)
+        for m in range(steps + 1):
+            snapshot = snapshots[m]
+            positions = np.frombuffer(snapshot.positions, dtype="<f8")
+            forces = np.frombuffer(snapshot.forces, dtype="<f8")
+            if positions.size != 3 * n or forces.size != 3 * n:
+                raise LaunchError(f"snapshot {m} holds {positions.size // 3} robots, not {n}")
+            metrics.observe(positions.reshape(n, 3), forces.reshape(n, 3))
+        return metrics
+
+    def close(self) -> None:
+        """Stop the robots, end every child and close the router (every exit path)."""
+        if self._session is not None:
+            with contextlib.suppress(zenoh.ZError):
+                operator.send(self._session, self.fleet, Command(kind="stop"))
+        for child in reversed(self.children):
+            child.end()
+        for entity in self._entities:
+            entity.undeclare()
+        if self._session is not None:
+            self._session.close()  # type: ignore[no-untyped-call]
+        self._logs.cleanup()
+
+
+def check_plan(plan: Plan) -> None:
+    """UserError for a plan that cannot run."""
+    if plan.clock == "lockstep" and plan.duration / plan.scenario.dt > 1e6:
+        raise UserError("--duration: lockstep runs at most 1 000 000 steps")

@@ -1,0 +1,172 @@
+"""The twin's network edge: presence, robot states in, ticks, snapshots and status out, and the
+command queryables for itself and for the robots it simulates.
+
+Callbacks only record (presence, the latest state per robot) or enqueue; the twin's loop and
+its sense server do the work on their own threads. Malformed payloads are counted per key kind.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from collections import Counter
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import zenoh
+
+from cohesive.protocols import keys
+from cohesive.protocols.messages import (
+    Message,
+    MessageError,
+    RobotState,
+    Snapshot,
+    Tick,
+    TwinStatus,
+    decode,
+    encode,
+)
+
+Array = npt.NDArray[np.float64]
+LIVELINESS_QUEUE = 100_000
+"""Above any fleet size: liveliness history beyond 256 tokens deadlocks a smaller channel."""
+
+
+@dataclass(frozen=True)
+class Received:
+    """A robot state and when the twin received it (twin's monotonic clock [s])."""
+
+    state: RobotState
+    at: float
+
+
+class TwinNode:
+    """Zenoh entities of a twin. ``close`` (or ``with``) on every exit path."""
+
+    def __init__(self, session: zenoh.Session, fleet: str, virtual: list[str], clock: Any) -> None:
+        self._session = session
+        self._clock = clock
+        self.fleet = fleet
+        self.lock = threading.Lock()
+        self.alive: set[str] = set()
+        self.lost: list[str] = []
+        """Robots whose token went away, in order."""
+        self.latest: dict[str, Received] = {}
+        self.states: queue.SimpleQueue[Received] = queue.SimpleQueue()
+        self.commands: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
+        """(robot id or "twin", query) for the loop to answer."""
+        self._twin_command = keys.twin(fleet, "command")
+        self.sense_queries: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self.dropped: Counter[str] = Counter()
+        self.changed = threading.Event()
+        block = zenoh.CongestionControl.BLOCK
+        self._tick = session.declare_publisher(keys.twin(fleet, "tick"), congestion_control=block)
+        self._snapshot = session.declare_publisher(keys.twin(fleet, "snapshot"))
+        self._status = session.declare_publisher(
+            keys.twin(fleet, "status"), congestion_control=block
+        )
+        self._entities: list[Any] = [
+            session.declare_subscriber(keys.every_robot(fleet, "state"), self._on_state),
+            session.declare_queryable(self._twin_command, self._on_twin_command),
+            session.declare_queryable(keys.twin_sense(fleet, "*"), self.sense_queries.put),
+            session.liveliness().declare_subscriber(
+                keys.every_robot(fleet, "alive"), self._on_alive, history=True
+            ),
+        ]
+        for robot_id in virtual:
+            self._entities.append(
+                session.declare_queryable(
+                    keys.robot_command(fleet, robot_id), self._command_handler(robot_id)
+                )
+            )
+        self._token = session.liveliness().declare_token(keys.twin(fleet, "alive"))
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        try:
+            state = decode(sample.payload.to_bytes(), RobotState)
+        except MessageError:
+            with self.lock:
+                self.dropped["state"] += 1
+            return
+        if keys.robot_of(str(sample.key_expr)) != state.robot:
+            with self.lock:
+                self.dropped["state"] += 1
+            return
+        received = Received(state, self._clock.now())
+        with self.lock:
+            self.latest[state.robot] = received
+        self.states.put(received)
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        robot_id = keys.robot_of(str(sample.key_expr))
+        if robot_id is None:
+            return
+        with self.lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.alive.add(robot_id)
+            else:
+                self.alive.discard(robot_id)
+                self.lost.append(robot_id)
+        self.changed.set()
+
+    def _on_twin_command(self, query: zenoh.Query) -> None:
+        self.commands.put(("twin", query))
+
+    def _command_handler(self, robot_id: str) -> Any:
+        def enqueue(query: zenoh.Query) -> None:
+            self.commands.put((robot_id, query))
+
+        return enqueue
+
+    def count_drop(self, kind: str) -> None:
+        """Count a malformed message of ``kind`` (any thread)."""
+        with self.lock:
+            self.dropped[kind] += 1
+
+    def publish_tick(self, tick: Tick) -> None:
+        """Send a lockstep tick (reliable, from the twin's loop thread)."""
+        self._tick.put(encode(tick))
+
+    def publish_snapshot(self, step: int, time: float, positions: Array, forces: Array,
+                         deformation: float, source: Array) -> None:  # fmt: skip
+        """Send the network at this step."""
+        self._snapshot.put(
+            encode(
+                Snapshot(
+                    step=step,
+                    time=time,
+                    positions=np.ascontiguousarray(positions, dtype="<f8").tobytes(),
+                    forces=np.ascontiguousarray(forces, dtype="<f8").tobytes(),
+                    deformation=deformation,
+                    source=(float(source[0]), float(source[1]), float(source[2])),
+                )
+            )
+        )
+
+    def publish_status(self, status: TwinStatus) -> None:
+        """Send the twin's phase."""
+        self._status.put(encode(status))
+
+    def command_key(self, target: str) -> str:
+        """The concrete key a command for ``target`` (a robot id or "twin") is answered on."""
+        return self._twin_command if target == "twin" else keys.robot_command(self.fleet, target)
+
+    @staticmethod
+    def reply(query: Any, reply: Message, key: str | None = None) -> None:
+        """Answer on ``key`` (default: the query's own key; a wildcard query needs each
+        replier's concrete key) and finish the query, which otherwise holds its caller."""
+        query.reply(key or query.key_expr, encode(reply))
+        query.drop()
+
+    def close(self) -> None:
+        """Undeclare everything; the token last."""
+        for entity in [*self._entities, self._tick, self._snapshot, self._status, self._token]:
+            entity.undeclare()
+
+    def __enter__(self) -> TwinNode:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,314 @@
+"""The twin's trial loop: the object model, the virtual robots, and the clock.
+
+Lockstep: the twin is the clock. Step m goes out as a Tick with the soft robots' forces; the
+twin waits for every agent's state of step m (a timeout names who is missing), so a distributed
+run reproduces the centralised matrix simulation. Real time: the twin ticks its virtual robots
+every δt on its own clock while every robot moves continuously at its commanded velocity; a soft
+robot's force is computed when it asks (``serve_sensing``), from its own measured position and
+its neighbours' positions at that instant.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from cohesive.agent.clock import Clock
+from cohesive.agent.gains import GainError, check_law
+from cohesive.protocols.messages import (
+    Command,
+    CommandReply,
+    MessageError,
+    SensedForce,
+    SenseRequest,
+    Tick,
+    TwinStatus,
+    decode,
+)
+from cohesive.protocols.scenario import Law, Scenario
+from cohesive.twin.metrics import deformation
+from cohesive.twin.network import Network
+from cohesive.twin.node import TwinNode
+from cohesive.twin.virtual import VirtualRobots, new_source
+
+Array = npt.NDArray[np.float64]
+
+
+class TrialError(RuntimeError):
+    """The trial cannot go on (a robot vanished, a lockstep step timed out)."""
+
+
+@dataclass
+class Motion:
+    """Where a block of robots was at ``since``, how fast it moves and for how long before it
+    holds [m, m/s, s, s]."""
+
+    origin: Array
+    velocity: Array
+    since: float
+    duration: float
+
+
+class Twin:
+    """One trial of the twin. Its loop runs on one thread; ``serve_sensing`` on another."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        network: Network,
+        law: Law,
+        agents: list[str],
+        node: TwinNode,
+        clock: Clock,
+        steps: int,
+    ) -> None:
+        self.scenario = scenario
+        self.network = network
+        self.node = node
+        self.clock = clock
+        self.steps = steps
+        self.law = law
+        self.agents = list(agents)
+        self.agent_index = {rid: network.ids.index(rid) for rid in agents}
+        virtual = [k for k, rid in enumerate(network.ids) if rid not in self.agent_index]
+        self.virtual = VirtualRobots(scenario, network, law, virtual)
+        self.source = new_source(scenario)
+        self.positions = np.zeros((network.size, 3))
+        still = np.zeros((len(virtual), 3))
+        self.motion = Motion(still, still, clock.now(), 0.0)
+        self.started = threading.Event()
+        self.finished = threading.Event()
+        self._lambdas = network.spectrum.modes()
+        self._rows = network.laplacian.tocsr()
+
+    def status(self, phase: str, reason: str = "") -> None:
+        """Publish the twin's phase."""
+        with self.node.lock:
+            dropped = dict(self.node.dropped)
+        self.node.publish_status(
+            TwinStatus(
+                phase=phase,  # type: ignore[arg-type]
+                agents=self.agents,
+                virtual=self.virtual.ids,
+                steps=self.steps,
+                reason=reason,
+                dropped=dropped,
+            )
+        )
+
+    # --- presence and commands ---------------------------------------------------------
+
+    def wait_for_agents(self, timeout: float) -> None:
+        """Return once every agent's token is up; TrialError names those still missing."""
+        deadline = self.clock.now() + timeout
+        while True:
+            with self.node.lock:
+                missing = [rid for rid in self.agents if rid not in self.node.alive]
+            if not missing:
+                return
+            if self.clock.now() >= deadline:
+                raise TrialError(f"no agent appeared for {', '.join(missing)} within {timeout:g} s")
+            self.node.changed.wait(0.05)
+            self.node.changed.clear()
+
+    def check_presence(self) -> None:
+        """TrialError when an agent's token has gone."""
+        with self.node.lock:
+            lost = [rid for rid in self.node.lost if rid in self.agent_index]
+        if lost:
+            raise TrialError(f"robot {lost[0]} left the trial (its agent is gone)")
+
+    def handle_commands(self) -> None:
+        """Answer queued commands for the twin and for the virtual robots."""
+        while True:
+            try:
+                target, query = self.node.commands.get_nowait()
+            except queue.Empty:
+                return
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            try:
+                command = decode(payload, Command)
+            except MessageError as exc:
+                self.node.count_drop("command")
+                reply = CommandReply(robot=target, accepted=False, reason=str(exc))
+                self.node.reply(query, reply, self.node.command_key(target))
+                continue
+            reason = self._apply(command)
+            reply = CommandReply(robot=target, accepted=not reason, reason=reason)
+            self.node.reply(query, reply, self.node.command_key(target))
+
+    def _apply(self, command: Command) -> str:
+        if command.kind == "goal":
+            if command.goal is None or not self.scenario.workspace.contains(command.goal):
+                return f"goal: {command.goal} is missing or outside the workspace"
+            self.source.goal = np.array(command.goal, dtype=np.float64)
+        elif command.kind == "start":
+            if not self.virtual.running:
+                self.virtual.controller.reset()
+            self.virtual.running = True
+            self.started.set()
+        elif command.kind == "stop":
+            self.virtual.running = False
+            self.finished.set()
+        else:
+            if command.law is None:
+                return 'set_law: needs law = "dsr" or "baseline"'
+            origin = {n: f"set_law: law.{n}" for n in ("alpha", "beta", "gamma")}
+            try:
+                check_law(self.law, self._lambdas, self.scenario.dt, origin, command.law)
+            except GainError as exc:
+                return str(exc)
+            self.virtual.controller.set_law(command.law)
+        return ""
+
+    def wait_for_start(self) -> None:
+        """Answer commands until a start command arrives (or a stop ends the trial early)."""
+        while not self.started.is_set() and not self.finished.is_set():
+            self.handle_commands()
+            self.check_presence()
+            self.started.wait(0.01)
+
+    # --- physics -----------------------------------------------------------------------
+
+    def _publish(self, step: int, time: float, positions: Array, forces: Array) -> None:
+        self.node.publish_snapshot(
+            step, time, positions, forces, deformation(positions), self.source.value
+        )
+
+    def positions_at(self, when: float) -> Array:
+        """Every robot's position [m] at ``when``, following its last command."""
+        out = np.empty((self.network.size, 3))
+        with self.node.lock:
+            for rid, k in self.agent_index.items():
+                received = self.node.latest.get(rid)
+                if received is None:
+                    out[k] = 0.0
+                    continue
+                state = received.state
+                ahead = min(max(when - received.at, 0.0), state.hold_after)
+                out[k] = np.add(state.origin, np.multiply(state.velocity, ahead))
+            motion = self.motion
+        ahead = min(max(when - motion.since, 0.0), motion.duration)
+        out[self.virtual.indices] = motion.origin + motion.velocity * ahead
+        return out
+
+    def run_lockstep(self, timeout: float) -> None:
+        """Run every step in lockstep; TrialError when an agent misses a step for ``timeout`` s."""
+        dt = self.scenario.dt
+        positions = self.positions
+        for m in range(self.steps + 1):
+            forces = self.network.forces(positions)
+            self._publish(m, m * dt, positions, forces)
+            if m == self.steps or self.finished.is_set():
+                return
+            self.node.publish_tick(
+                Tick(
+                    step=m, forces={rid: _vector(forces[k]) for rid, k in self.agent_index.items()}
+                )
+            )
+            moved = positions.copy()
+            velocity = self.virtual.velocities(positions, forces, self.source.value)
+            moved[self.virtual.indices] = positions[self.virtual.indices] + velocity * dt
+            self._collect(m, moved, timeout)
+            if self.virtual.running:
+                self.source.advance()
+            positions = moved
+        self.positions = positions
+
+    def _collect(self, step: int, moved: Array, timeout: float) -> None:
+        pending = set(self.agents)
+        deadline = self.clock.now() + timeout
+        while pending:
+            remaining = deadline - self.clock.now()
+            if remaining <= 0.0:
+                raise TrialError(
+                    f"lockstep step {step}: no state from {', '.join(sorted(pending))} "
+                    f"within {timeout:g} s"
+                )
+            try:
+                received = self.node.states.get(timeout=min(remaining, 0.1))
+            except queue.Empty:
+                self.check_presence()
+                self.handle_commands()
+                continue
+            state = received.state
+            if state.step == step and state.robot in pending:
+                pending.discard(state.robot)
+                moved[self.agent_index[state.robot]] = np.add(
+                    state.origin, np.multiply(state.velocity, self.scenario.dt)
+                )
+
+    def run_realtime(self) -> None:
+        """Tick the virtual robots every δt with absolute deadlines until the steps are done."""
+        dt = self.scenario.dt
+        start = self.clock.now()
+        for index in range(self.steps + 1):
+            self.clock.sleep_until(start + index * dt)
+            if self.finished.is_set():
+                return
+            self.handle_commands()
+            self.check_presence()
+            now = self.clock.now()
+            positions = self.positions_at(now)
+            forces = self.network.forces(positions)
+            velocity = self.virtual.velocities(positions, forces, self.source.value)
+            with self.node.lock:
+                self.motion = Motion(positions[self.virtual.indices], velocity, now, dt)
+            self._publish(index, now - start, positions, forces)
+            if self.virtual.running:
+                self.source.advance()
+
+    def serve_sensing(self) -> None:
+        """Answer soft robots' force readings until ``finished`` (run on its own thread)."""
+        rows = self._rows
+        while not self.finished.is_set():
+            try:
+                query = self.node.sense_queries.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            try:
+                request = decode(payload, SenseRequest)
+            except MessageError as exc:
+                self.node.count_drop("sense")
+                query.reply_err(str(exc).encode())
+                query.drop()
+                continue
+            k = self.agent_index.get(request.robot)
+            if k is None:
+                self.node.count_drop("sense")
+                query.reply_err(f"{request.robot} is not an agent of this trial".encode())
+                query.drop()
+                continue
+            now = self.clock.now()
+            positions = self.positions_at(now)
+            positions[k] = request.position
+            start, end = rows.indptr[k], rows.indptr[k + 1]
+            force = rows.data[start:end] @ positions[rows.indices[start:end]]
+            self.node.reply(
+                query,
+                SensedForce(
+                    robot=request.robot,
+                    kind="sensor",
+                    force=_vector(force),
+                    neighbour_age=self._neighbour_age(rows.indices[start:end], now),
+                ),
+            )
+
+    def _neighbour_age(self, neighbours: npt.NDArray[np.int32], now: float) -> float:
+        oldest = 0.0
+        with self.node.lock:
+            for j in neighbours:
+                rid = self.network.ids[j]
+                received = self.node.latest.get(rid)
+                if received is not None:
+                    oldest = max(oldest, now - received.at)
+        return oldest
+
+
+def _vector(value: Array) -> tuple[float, float, float]:
+    return (float(value[0]), float(value[1]), float(value[2]))
