@@ -22,6 +22,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "design": ("cohesive.twin.commands.design", "choose gains and check stability (paper Fig. 2)"),
     "twin": ("cohesive.twin.commands.twin", "run the digital twin: object model, virtual robots"),
     "up": ("cohesive.twin.commands.up", "run a whole trial: router, agents, twin, metrics"),
+    "goal": ("cohesive.twin.commands.goal", "send the leaders a new goal (operator)"),
+    "stop": ("cohesive.twin.commands.stop", "stop every robot now (operator)"),
+    "router": ("cohesive.twin.commands.router", "host a Zenoh router for a fleet"),
 }
 """Subcommand name → (module with add_arguments/run, one-line summary)."""
 

@@ -64,9 +64,15 @@ class Tick(Message, frozen=True, kw_only=True):
 
 
 class SenseRequest(Message, frozen=True, kw_only=True):
-    """Real time: a soft robot's force reading, asked at the instant of reading."""
+    """Real time: a robot's force, asked at the instant of its reading.
+
+    A soft robot asks for its whole simulated sensor ("sensor"). A hardware robot measures its
+    physical springs itself and asks only for the emulated ones ("coupling"): springs whose other
+    end is a robot without hardware. That is emulated physics, not robot-to-robot communication.
+    """
 
     robot: RobotId
+    kind: Literal["sensor", "coupling"] = "sensor"
     position: Vector3
     """The robot's own measured displacement at this instant [m; world frame]."""
 

@@ -9,6 +9,7 @@ its own log file; every exit path ends them: SIGTERM first, SIGKILL after a grac
 from __future__ import annotations
 
 import contextlib
+import signal
 import subprocess
 import sys
 import tempfile
@@ -41,6 +42,8 @@ STARTUP_TIMEOUT = 30.0
 """Seconds for every child to come up (16 agents importing numpy on 2 cores take a while)."""
 GRACE = 5.0
 """Seconds a child gets to exit after SIGTERM before SIGKILL."""
+VERDICT_WAIT = 1.0
+"""Seconds to wait for the twin to say why a trial failed before saying it ourselves."""
 
 
 class LaunchError(RuntimeError):
@@ -96,6 +99,7 @@ class Child:
         """SIGTERM, then SIGKILL after the grace period; always reaps."""
         if self.process.poll() is None:
             self.process.terminate()
+            self.process.send_signal(signal.SIGCONT)
             try:
                 self.process.wait(GRACE)
             except subprocess.TimeoutExpired:
@@ -145,6 +149,7 @@ class Launcher:
     def _on_snapshot(self, sample: zenoh.Sample) -> None:
         try:
             snapshot = decode(sample.payload.to_bytes(), Snapshot)
+            _check_arrays(snapshot, len(self.plan.scenario.robots))
         except MessageError:
             with self.observed.lock:
                 self.observed.dropped += 1
@@ -193,17 +198,32 @@ class Launcher:
     # --- the trial ----------------------------------------------------------------------
 
     def _check_children(self) -> None:
+        """LaunchError when an agent died or vanished; the twin's own verdict is preferred."""
+        problem = ""
         for child in self.children:
             code = child.process.poll()
             if code is not None and child.name != "twin":
-                raise LaunchError(
-                    f"robot {child.name}: its agent process exited (code {code}) during the "
-                    f"trial; its log: {child.tail()}"
-                )
+                problem = f"robot {child.name}: its agent process exited (code {code})"
+                break
         with self.observed.lock:
             lost = [rid for rid in self.observed.lost if rid in self.plan.agents]
-        if lost:
-            raise LaunchError(f"robot {lost[0]} left the trial (its agent is gone)")
+        if lost and not problem:
+            problem = f"robot {lost[0]} left the trial (its agent is gone)"
+        if problem:
+            raise LaunchError(self._twin_verdict(VERDICT_WAIT) or problem)
+
+    def _twin_verdict(self, timeout: float) -> str:
+        """The twin's reason for failing, waiting up to ``timeout`` s for it; "" if none."""
+        deadline = time.monotonic() + timeout
+        while True:
+            with self.observed.lock:
+                status = self.observed.status
+            if status is not None and status.phase == "failed":
+                return f"the twin stopped the trial: {status.reason}"
+            if time.monotonic() >= deadline or self.children[-1].process.poll() is not None:
+                return ""
+            self.observed.changed.wait(0.02)
+            self.observed.changed.clear()
 
     def _wait(self, ready: Callable[[], str | None], what: str, timeout: float) -> None:
         """Wait for ``ready`` to return "" (done); a string is a failure to raise."""
@@ -301,12 +321,20 @@ class Launcher:
         metrics = TrialMetrics(np.array(scenario.trajectory.step), scenario.dt, steps + 1)
         for m in range(steps + 1):
             snapshot = snapshots[m]
-            positions = np.frombuffer(snapshot.positions, dtype="<f8")
-            forces = np.frombuffer(snapshot.forces, dtype="<f8")
-            if positions.size != 3 * n or forces.size != 3 * n:
-                raise LaunchError(f"snapshot {m} holds {positions.size // 3} robots, not {n}")
-            metrics.observe(positions.reshape(n, 3), forces.reshape(n, 3))
+            positions = np.frombuffer(snapshot.positions, dtype="<f8").reshape(n, 3)
+            forces = np.frombuffer(snapshot.forces, dtype="<f8").reshape(n, 3)
+            metrics.observe(positions, forces)
         return metrics
+
+    def dropped(self) -> dict[str, Any]:
+        """Malformed messages dropped, by the launcher, the twin and each agent."""
+        with self.observed.lock:
+            counts: dict[str, Any] = {"launcher": self.observed.dropped}
+            if self.observed.status is not None:
+                counts["twin"] = dict(self.observed.status.dropped)
+            for robot_id, health in self.observed.health.items():
+                counts[robot_id] = dict(health.dropped)
+        return counts
 
     def close(self) -> None:
         """Stop the robots, end every child and close the router (every exit path)."""
@@ -320,6 +348,16 @@ class Launcher:
         if self._session is not None:
             self._session.close()  # type: ignore[no-untyped-call]
         self._logs.cleanup()
+
+
+def _check_arrays(snapshot: Snapshot, robots: int) -> None:
+    """MessageError unless both arrays hold ``robots`` finite 3-vectors."""
+    for name in ("positions", "forces"):
+        raw = getattr(snapshot, name)
+        if len(raw) != 24 * robots:
+            raise MessageError(f"snapshot {name}: {len(raw)} bytes, expected {24 * robots}")
+        if not np.all(np.isfinite(np.frombuffer(raw, dtype="<f8"))):
+            raise MessageError(f"snapshot {name}: a non-finite number")
 
 
 def check_plan(plan: Plan) -> None:

@@ -1,8 +1,8 @@
-"""The twin's network edge: presence, robot states in, ticks, snapshots and status out, and the
-command queryables for itself and for the robots it simulates.
+"""The twin's network edge: presence, robot states in, ticks, snapshots and status out, the
+command queryables for itself and for the robots it simulates, and the sense queryable.
 
-Callbacks only record (presence, the latest state per robot) or enqueue; the twin's loop and
-its sense server do the work on their own threads. Malformed payloads are counted per key kind.
+Callbacks only record (presence, the latest state per robot) or enqueue, except the sense
+queryable, which answers in place. Malformed payloads are counted per key kind.
 """
 
 from __future__ import annotations
@@ -10,6 +10,7 @@ from __future__ import annotations
 import queue
 import threading
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -58,7 +59,6 @@ class TwinNode:
         self.commands: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
         """(robot id or "twin", query) for the loop to answer."""
         self._twin_command = keys.twin(fleet, "command")
-        self.sense_queries: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self.dropped: Counter[str] = Counter()
         self.changed = threading.Event()
         block = zenoh.CongestionControl.BLOCK
@@ -70,7 +70,6 @@ class TwinNode:
         self._entities: list[Any] = [
             session.declare_subscriber(keys.every_robot(fleet, "state"), self._on_state),
             session.declare_queryable(self._twin_command, self._on_twin_command),
-            session.declare_queryable(keys.twin_sense(fleet, "*"), self.sense_queries.put),
             session.liveliness().declare_subscriber(
                 keys.every_robot(fleet, "alive"), self._on_alive, history=True
             ),
@@ -82,6 +81,16 @@ class TwinNode:
                 )
             )
         self._token = session.liveliness().declare_token(keys.twin(fleet, "alive"))
+
+    def serve_sensing(self, answer: Callable[[zenoh.Query], None]) -> None:
+        """Answer soft robots' force readings with ``answer``, on the queryable's own thread.
+
+        The work is a few vector operations, and this callback's thread serves nothing else,
+        so answering in place saves a thread hop on every reading without blocking others.
+        """
+        self._entities.append(
+            self._session.declare_queryable(keys.twin_sense(self.fleet, "*"), answer)
+        )
 
     def _on_state(self, sample: zenoh.Sample) -> None:
         try:

@@ -4,15 +4,17 @@ Lockstep: the twin is the clock. Step m goes out as a Tick with the soft robots'
 twin waits for every agent's state of step m (a timeout names who is missing), so a distributed
 run reproduces the centralised matrix simulation. Real time: the twin ticks its virtual robots
 every δt on its own clock while every robot moves continuously at its commanded velocity; a soft
-robot's force is computed when it asks (``serve_sensing``), from its own measured position and
+robot's force is computed when it asks (``answer_sensing``), from its own measured position and
 its neighbours' positions at that instant.
 """
 
 from __future__ import annotations
 
+import math
 import queue
 import threading
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -38,6 +40,10 @@ from cohesive.twin.virtual import VirtualRobots, new_source
 Array = npt.NDArray[np.float64]
 
 
+STATUS_PERIOD = 1.0
+"""Seconds between repeated status reports."""
+
+
 class TrialError(RuntimeError):
     """The trial cannot go on (a robot vanished, a lockstep step timed out)."""
 
@@ -54,7 +60,8 @@ class Motion:
 
 
 class Twin:
-    """One trial of the twin. Its loop runs on one thread; ``serve_sensing`` on another."""
+    """One trial of the twin. Its loop runs on one thread; ``answer_sensing`` on the sense
+    queryable's thread."""
 
     def __init__(
         self,
@@ -65,6 +72,7 @@ class Twin:
         node: TwinNode,
         clock: Clock,
         steps: int,
+        hardware: list[str] | None = None,
     ) -> None:
         self.scenario = scenario
         self.network = network
@@ -74,6 +82,10 @@ class Twin:
         self.law = law
         self.agents = list(agents)
         self.agent_index = {rid: network.ids.index(rid) for rid in agents}
+        self.hardware = np.zeros(network.size, dtype=bool)
+        """Robots whose physical springs to each other are measured, not emulated."""
+        for rid in hardware or []:
+            self.hardware[self.agent_index[rid]] = True
         virtual = [k for k, rid in enumerate(network.ids) if rid not in self.agent_index]
         self.virtual = VirtualRobots(scenario, network, law, virtual)
         self.source = new_source(scenario)
@@ -84,9 +96,13 @@ class Twin:
         self.finished = threading.Event()
         self._lambdas = network.spectrum.modes()
         self._rows = network.laplacian.tocsr()
+        self._phase = "ready"
+        self._last_status = -math.inf
 
     def status(self, phase: str, reason: str = "") -> None:
-        """Publish the twin's phase."""
+        """Publish the twin's phase (and remember it for the periodic reports)."""
+        self._phase = phase
+        self._last_status = self.clock.now()
         with self.node.lock:
             dropped = dict(self.node.dropped)
         self.node.publish_status(
@@ -123,7 +139,10 @@ class Twin:
             raise TrialError(f"robot {lost[0]} left the trial (its agent is gone)")
 
     def handle_commands(self) -> None:
-        """Answer queued commands for the twin and for the virtual robots."""
+        """Answer queued commands for the twin and for the virtual robots, and repeat the
+        status once a second so that observers see the drop counters."""
+        if self.clock.now() - self._last_status >= STATUS_PERIOD:
+            self.status(self._phase)
         while True:
             try:
                 target, query = self.node.commands.get_nowait()
@@ -137,23 +156,27 @@ class Twin:
                 reply = CommandReply(robot=target, accepted=False, reason=str(exc))
                 self.node.reply(query, reply, self.node.command_key(target))
                 continue
-            reason = self._apply(command)
+            reason = self._apply(command, target == "twin")
             reply = CommandReply(robot=target, accepted=not reason, reason=reason)
             self.node.reply(query, reply, self.node.command_key(target))
 
-    def _apply(self, command: Command) -> str:
+    def _apply(self, command: Command, to_twin: bool) -> str:
+        """Apply a command for the twin itself (start and stop the trial) or for the virtual
+        robots (start and stop their law); returns why it was refused, or ""."""
         if command.kind == "goal":
             if command.goal is None or not self.scenario.workspace.contains(command.goal):
                 return f"goal: {command.goal} is missing or outside the workspace"
             self.source.goal = np.array(command.goal, dtype=np.float64)
+        elif command.kind == "start" and to_twin:
+            self.started.set()
         elif command.kind == "start":
             if not self.virtual.running:
                 self.virtual.controller.reset()
             self.virtual.running = True
-            self.started.set()
+        elif command.kind == "stop" and to_twin:
+            self.finished.set()
         elif command.kind == "stop":
             self.virtual.running = False
-            self.finished.set()
         else:
             if command.law is None:
                 return 'set_law: needs law = "dsr" or "baseline"'
@@ -205,6 +228,7 @@ class Twin:
             self._publish(m, m * dt, positions, forces)
             if m == self.steps or self.finished.is_set():
                 return
+            self.handle_commands()
             self.node.publish_tick(
                 Tick(
                     step=m, forces={rid: _vector(forces[k]) for rid, k in self.agent_index.items()}
@@ -262,42 +286,45 @@ class Twin:
             if self.virtual.running:
                 self.source.advance()
 
-    def serve_sensing(self) -> None:
-        """Answer soft robots' force readings until ``finished`` (run on its own thread)."""
+    def answer_sensing(self, query: Any) -> None:
+        """Answer one soft robot's force reading (called on the sense queryable's thread)."""
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        try:
+            request = decode(payload, SenseRequest)
+        except MessageError as exc:
+            self.node.count_drop("sense")
+            query.reply_err(str(exc).encode())
+            query.drop()
+            return
+        k = self.agent_index.get(request.robot)
+        coupling = request.kind == "coupling"
+        if k is None or coupling != self.hardware[k]:
+            self.node.count_drop("sense")
+            why = "an agent" if k is None else ("hardware" if coupling else "a soft robot")
+            query.reply_err(f"{request.robot} is not {why} in this trial".encode())
+            query.drop()
+            return
         rows = self._rows
-        while not self.finished.is_set():
-            try:
-                query = self.node.sense_queries.get(timeout=0.1)
-            except queue.Empty:
-                continue
-            payload = query.payload.to_bytes() if query.payload is not None else b""
-            try:
-                request = decode(payload, SenseRequest)
-            except MessageError as exc:
-                self.node.count_drop("sense")
-                query.reply_err(str(exc).encode())
-                query.drop()
-                continue
-            k = self.agent_index.get(request.robot)
-            if k is None:
-                self.node.count_drop("sense")
-                query.reply_err(f"{request.robot} is not an agent of this trial".encode())
-                query.drop()
-                continue
-            now = self.clock.now()
-            positions = self.positions_at(now)
-            positions[k] = request.position
-            start, end = rows.indptr[k], rows.indptr[k + 1]
-            force = rows.data[start:end] @ positions[rows.indices[start:end]]
-            self.node.reply(
-                query,
-                SensedForce(
-                    robot=request.robot,
-                    kind="sensor",
-                    force=_vector(force),
-                    neighbour_age=self._neighbour_age(rows.indices[start:end], now),
-                ),
-            )
+        now = self.clock.now()
+        positions = self.positions_at(now)
+        positions[k] = request.position
+        start, end = rows.indptr[k], rows.indptr[k + 1]
+        neighbours, stiffness = rows.indices[start:end], rows.data[start:end]
+        if coupling:
+            emulated = (neighbours != k) & ~self.hardware[neighbours]
+            neighbours, stiffness = neighbours[emulated], -stiffness[emulated]
+            force = stiffness @ (positions[k] - positions[neighbours])
+        else:
+            force = stiffness @ positions[neighbours]
+        self.node.reply(
+            query,
+            SensedForce(
+                robot=request.robot,
+                kind=request.kind,
+                force=_vector(force),
+                neighbour_age=self._neighbour_age(neighbours, now),
+            ),
+        )
 
     def _neighbour_age(self, neighbours: npt.NDArray[np.int32], now: float) -> float:
         oldest = 0.0

@@ -74,12 +74,14 @@ def simulate(
     source: Array,
     *,
     stale_steps: int = 0,
+    target: Array | None = None,
     record: bool = False,
     progress: Progress | None = None,
 ) -> SimResult:
     """Run ``law`` on ``network`` for len(source) updates, starting undeformed and at rest.
 
-    ``source`` is y_d [m] per step, shape (steps, 3); the settling target is its last value.
+    ``source`` is y_d [m] per step, shape (steps, 3). Settling is measured against ``target``
+    [m] (the step the source heads for; default: the source's last value).
     ``stale_steps`` = d makes each force reading come from positions d steps old (leaders' own
     virtual spring stays fresh). Gains must already be checked (``cohesive.twin.law_check``).
     """
@@ -89,7 +91,7 @@ def simulate(
     past = law.delay_steps if law.kind == "dsr" else 1
     positions: deque[Array] = deque([np.zeros((n, 3))] * (past + 1), maxlen=past + 1)
     forces: deque[Array] = deque([np.zeros((n, 3))] * (stale_steps + past + 1))
-    metrics = TrialMetrics(source[-1], dt, steps + 1)
+    metrics = TrialMetrics(source[-1] if target is None else target, dt, steps + 1)
     recorded = np.empty((steps + 1, n, 3)) if record else None
     report_every = max(1, steps // 100)
     for m in range(steps + 1):

@@ -46,6 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace, out: TextIO) -> int:
     """Run ``cohesive sim``; returns the exit code."""
     import msgspec
+    import numpy as np
 
     from cohesive.agent.gains import check_law, file_origins
     from cohesive.agent.trajectory import filtered_step
@@ -71,7 +72,16 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     results = []
     for chosen in laws:
         progress = _progress_printer(chosen.kind) if show_progress else None
-        results.append(simulate(network, chosen, scenario.dt, source, progress=progress))
+        results.append(
+            simulate(
+                network,
+                chosen,
+                scenario.dt,
+                source,
+                target=np.array(trajectory.step),
+                progress=progress,
+            )
+        )
         if show_progress:
             print(file=sys.stderr)
     if args.json:

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import threading
 from typing import TextIO
 
 from cohesive.protocols.session import add_network_arguments
@@ -32,6 +31,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--agents",
         metavar="IDS",
         help="robots run by agents: ID,ID… or none (default: those alive after 1 s)",
+    )
+    parser.add_argument(
+        "--hardware",
+        metavar="IDS",
+        default="none",
+        help="agents that are hardware robots: ID,ID… or none; their springs to each other are "
+        "measured, and the twin emulates only springs to the others (coupling force)",
     )
     parser.add_argument("--law", choices=["baseline", "dsr"], help="default: the scenario's")
     parser.add_argument("--duration", type=positive, metavar="S", help="default: the file's")
@@ -91,9 +97,11 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         else:
             agents = parse_ids(args.agents, scenario.robot_ids, "--agents")
         virtual = [rid for rid in scenario.robot_ids if rid not in agents]
+        hardware = parse_ids(args.hardware, agents, "--hardware") if agents else []
         clock = MonotonicClock()
         with TwinNode(session, options.fleet, virtual, clock) as node:
-            twin = Twin(scenario, network, law, agents, node, clock, steps)
+            twin = Twin(scenario, network, law, agents, node, clock, steps, hardware)
+            node.serve_sensing(twin.answer_sensing)
             with stop_on_signals(twin.finished.set):
                 try:
                     twin.wait_for_agents(args.timeout)
@@ -103,13 +111,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
                     if args.clock == "lockstep":
                         twin.run_lockstep(args.timeout)
                     else:
-                        server = threading.Thread(target=twin.serve_sensing, name="sense")
-                        server.start()
-                        try:
-                            twin.run_realtime()
-                        finally:
-                            twin.finished.set()
-                            server.join()
+                        twin.run_realtime()
                 except TrialError as exc:
                     twin.status("failed", str(exc))
                     print(f"cohesive twin: error: {exc}", file=sys.stderr)

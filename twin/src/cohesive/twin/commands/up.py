@@ -88,6 +88,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         "virtual": virtual,
         "loop_jitter_p99_ms": observed.jitter_p99_ms,
         "sensing_age_p99_ms": observed.sensing_age_p99_ms,
+        "dropped": launcher.dropped(),
     }
     if args.json:
         json.dump(summary, out)

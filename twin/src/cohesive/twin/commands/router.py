@@ -1,0 +1,39 @@
+"""Host a Zenoh router from Python (zenohd is not installable here) until Ctrl-C.
+
+Agents, the twin, recorders and viewers on other machines connect to it as clients. It listens
+on tcp/127.0.0.1:7447 unless --listen says otherwise; for a fleet network give the address of
+the interface the robots reach, and use --zenoh-config for TLS, credentials and access control.
+
+examples:
+  cohesive router
+  cohesive router --listen tcp/0.0.0.0:7447 --zenoh-config fleet-router.json5
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+from typing import TextIO
+
+from cohesive.protocols.session import add_network_arguments
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags of ``cohesive router``."""
+    add_network_arguments(parser)
+
+
+def run(args: argparse.Namespace, out: TextIO) -> int:
+    """Route until SIGINT or SIGTERM; returns the exit code."""
+    from cohesive.agent.process import stop_on_signals
+    from cohesive.protocols.session import network_options, open_session
+
+    options = network_options(args).for_router()
+    done = threading.Event()
+    with open_session(options, "router"), stop_on_signals(done.set):
+        out.write(f"router listening on {', '.join(options.listen)}\n")
+        out.flush()
+        done.wait()
+    print("router stopped", file=sys.stderr)
+    return 0

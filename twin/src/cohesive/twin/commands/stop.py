@@ -1,0 +1,26 @@
+"""Stop every robot of the fleet at once (zero velocity) and end the twin's trial.
+
+examples:
+  cohesive stop
+  cohesive stop --fleet wing-7
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import TextIO
+
+from cohesive.protocols.session import add_network_arguments
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags of ``cohesive stop``."""
+    add_network_arguments(parser)
+
+
+def run(args: argparse.Namespace, out: TextIO) -> int:
+    """Send stop; returns the exit code."""
+    from cohesive.protocols.messages import Command
+    from cohesive.twin.commands.goal import send_and_report
+
+    return send_and_report(args, Command(kind="stop"), out)
