@@ -1,9 +1,10 @@
 """The ``cohesive`` command: one entry point, one subcommand per job.
 
 ``main`` stays thin: it parses, dispatches to a command module's ``run`` and turns a user's
-mistake (UserError) into one line on stderr with exit code 2. Command modules import their
-heavy dependencies inside ``run``, so ``--help`` is quick and a robot without the twin installed
-still gets the commands it has.
+mistake (UserError) into one line on stderr with exit code 2. It ships with the agent, so a
+robot with only protocols and agent installed has ``cohesive agent``; the commands of packages
+that are not installed (the twin's, on a robot) are left out. Command modules import their
+heavy dependencies inside ``run``, so ``--help`` is quick.
 """
 
 from __future__ import annotations
