@@ -94,14 +94,21 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         json.dump(summary, out)
         out.write("\n")
     else:
+        settled = metrics.settling_time
+        timing = (
+            f"  loop jitter p99        {observed.jitter_p99_ms:.3f} ms\n"
+            f"  sensing age p99        {observed.sensing_age_p99_ms:.3f} ms\n"
+            if plan.clock == "realtime"
+            else "  timing                 lockstep: the twin is the clock\n"
+        )
         out.write(
             f"{scenario.name}: {plan.clock} trial, law {plan.law}; agents: "
             f"{', '.join(plan.agents) or 'none'}; virtual: {', '.join(virtual) or 'none'}\n"
             f"  max deformation D̄      {summary['max_deformation_m']:.6f} m\n"
             f"  max force f̄            {summary['max_force_n']:.6f} N\n"
-            f"  settling time (2 %)    {metrics.settling_time or float('nan'):.2f} s\n"
-            f"  max speed              {metrics.max_speed:.5f} m/s\n"
-            f"  loop jitter p99        {observed.jitter_p99_ms:.3f} ms\n"
-            f"  sensing age p99        {observed.sensing_age_p99_ms:.3f} ms\n"
+            f"  settling time (2 %)    "
+            + ("not settled" if settled is None else f"{settled:.2f} s")
+            + f"\n  max speed              {metrics.max_speed:.5f} m/s\n"
+            + timing
         )
     return 0
