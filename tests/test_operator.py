@@ -56,10 +56,10 @@ def test_goal_and_stop_reach_every_robot() -> None:
         agent = _cohesive("agent", PAPER, "--robot", "r1", *net)
         twin = _cohesive("twin", PAPER, "--agents", "r1", "--duration", "600", *net)
         try:
-            # The goal is answered only once both are up; retry until the twin answers (bounded).
+            # Every robot answers only once the agent and the twin are up; retry (bounded).
             for _ in range(100):
                 done = _run("goal", "0", "0.5", "0", *net)
-                if "twin: accepted" in done.stdout and "r1: accepted" in done.stdout:
+                if done.stdout.count("accepted") == 5:
                     break
             assert done.returncode == 0, done.stdout + done.stderr
             assert done.stdout.splitlines() == [

@@ -67,19 +67,18 @@ class TwinNode:
         self._status = session.declare_publisher(
             keys.twin(fleet, "status"), congestion_control=block
         )
+        # The virtual robots' command keys first: once the twin answers, so do they.
         self._entities: list[Any] = [
+            session.declare_queryable(keys.robot_command(fleet, rid), self._command_handler(rid))
+            for rid in virtual
+        ]
+        self._entities += [
             session.declare_subscriber(keys.every_robot(fleet, "state"), self._on_state),
-            session.declare_queryable(self._twin_command, self._on_twin_command),
             session.liveliness().declare_subscriber(
                 keys.every_robot(fleet, "alive"), self._on_alive, history=True
             ),
+            session.declare_queryable(self._twin_command, self._on_twin_command),
         ]
-        for robot_id in virtual:
-            self._entities.append(
-                session.declare_queryable(
-                    keys.robot_command(fleet, robot_id), self._command_handler(robot_id)
-                )
-            )
         self._token = session.liveliness().declare_token(keys.twin(fleet, "alive"))
 
     def serve_sensing(self, answer: Callable[[zenoh.Query], None]) -> None:
