@@ -145,10 +145,13 @@ class Snapshot(Message, frozen=True, kw_only=True):
     """Virtual-source displacement y_d [m; world frame]."""
 
 
+Phase = Literal["ready", "running", "done", "failed"]
+
+
 class TwinStatus(Message, frozen=True, kw_only=True):
     """The twin's phase, so a launcher knows when a trial has begun, ended or failed."""
 
-    phase: Literal["ready", "running", "done", "failed"]
+    phase: Phase
     agents: list[str]
     """Robots run by agent processes."""
     virtual: list[str]

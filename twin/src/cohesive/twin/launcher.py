@@ -18,16 +18,16 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import zenoh
 
 from cohesive.protocols import keys
-from cohesive.protocols.errors import UserError
 from cohesive.protocols.messages import (
     Command,
     Health,
+    Message,
     MessageError,
     Snapshot,
     TwinStatus,
@@ -37,6 +37,8 @@ from cohesive.protocols.scenario import Scenario
 from cohesive.protocols.session import NetworkOptions, open_session
 from cohesive.twin import operator
 from cohesive.twin.metrics import TrialMetrics
+
+M = TypeVar("M", bound=Message)
 
 STARTUP_TIMEOUT = 30.0
 """Seconds for every child to come up (16 agents importing numpy on 2 cores take a while)."""
@@ -146,34 +148,31 @@ class Launcher:
         ]
         return session
 
-    def _on_snapshot(self, sample: zenoh.Sample) -> None:
+    def _decoded(self, sample: zenoh.Sample, kind: type[M]) -> M | None:
+        """The sample as ``kind``, or None after counting it as dropped."""
         try:
-            snapshot = decode(sample.payload.to_bytes(), Snapshot)
-            _check_arrays(snapshot, len(self.plan.scenario.robots))
+            message = decode(sample.payload.to_bytes(), kind)
+            if isinstance(message, Snapshot):
+                _check_arrays(message, len(self.plan.scenario.robots))
         except MessageError:
             with self.observed.lock:
                 self.observed.dropped += 1
-            return
-        with self.observed.lock:
-            self.observed.snapshots[snapshot.step] = snapshot
+            return None
+        return message
+
+    def _on_snapshot(self, sample: zenoh.Sample) -> None:
+        if (snapshot := self._decoded(sample, Snapshot)) is not None:
+            with self.observed.lock:
+                self.observed.snapshots[snapshot.step] = snapshot
 
     def _on_status(self, sample: zenoh.Sample) -> None:
-        try:
-            status = decode(sample.payload.to_bytes(), TwinStatus)
-        except MessageError:
+        if (status := self._decoded(sample, TwinStatus)) is not None:
             with self.observed.lock:
-                self.observed.dropped += 1
-            return
-        with self.observed.lock:
-            self.observed.status = status
-        self.observed.changed.set()
+                self.observed.status = status
+            self.observed.changed.set()
 
     def _on_health(self, sample: zenoh.Sample) -> None:
-        try:
-            health = decode(sample.payload.to_bytes(), Health)
-        except MessageError:
-            with self.observed.lock:
-                self.observed.dropped += 1
+        if (health := self._decoded(sample, Health)) is None:
             return
         with self.observed.lock:
             self.observed.health[health.robot] = health
@@ -358,9 +357,3 @@ def _check_arrays(snapshot: Snapshot, robots: int) -> None:
             raise MessageError(f"snapshot {name}: {len(raw)} bytes, expected {24 * robots}")
         if not np.all(np.isfinite(np.frombuffer(raw, dtype="<f8"))):
             raise MessageError(f"snapshot {name}: a non-finite number")
-
-
-def check_plan(plan: Plan) -> None:
-    """UserError for a plan that cannot run."""
-    if plan.clock == "lockstep" and plan.duration / plan.scenario.dt > 1e6:
-        raise UserError("--duration: lockstep runs at most 1 000 000 steps")

@@ -25,6 +25,7 @@ from cohesive.protocols.messages import (
     Command,
     CommandReply,
     MessageError,
+    Phase,
     SensedForce,
     SenseRequest,
     Tick,
@@ -96,10 +97,10 @@ class Twin:
         self.finished = threading.Event()
         self._lambdas = network.spectrum.modes()
         self._rows = network.laplacian.tocsr()
-        self._phase = "ready"
+        self._phase: Phase = "ready"
         self._last_status = -math.inf
 
-    def status(self, phase: str, reason: str = "") -> None:
+    def status(self, phase: Phase, reason: str = "") -> None:
         """Publish the twin's phase (and remember it for the periodic reports)."""
         self._phase = phase
         self._last_status = self.clock.now()
@@ -107,7 +108,7 @@ class Twin:
             dropped = dict(self.node.dropped)
         self.node.publish_status(
             TwinStatus(
-                phase=phase,  # type: ignore[arg-type]
+                phase=phase,
                 agents=self.agents,
                 virtual=self.virtual.ids,
                 steps=self.steps,

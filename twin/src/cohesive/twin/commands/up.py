@@ -39,7 +39,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     from cohesive.agent.process import interrupt_on_sigterm
     from cohesive.protocols.session import network_options
     from cohesive.twin.commands.twin import parse_ids
-    from cohesive.twin.launcher import Launcher, LaunchError, Plan, check_plan
+    from cohesive.twin.launcher import Launcher, LaunchError, Plan
     from cohesive.twin.law_check import load_network
 
     scenario, network = load_network(args.scenario)
@@ -54,7 +54,6 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         law=law.kind,
         duration=args.duration or scenario.trajectory.duration,
     )
-    check_plan(plan)
     tty = sys.stderr.isatty()
 
     def progress(text: str) -> None:
