@@ -41,7 +41,7 @@ frames: st.SearchStrategy[Frame] = st.one_of(
         watchdog_ms=u16,
         max_speed=f32,
         force_range=f32,
-    ),  # fmt: skip
+    ),
     st.builds(SensorReport, mcu_time_us=u32, position=vec, force=vec, status=u16),
     st.builds(VelocityCommand, velocity=vec, duration_ms=u16),
     st.builds(Stop, emergency=st.booleans()),
