@@ -24,13 +24,12 @@ import numpy as np
 import numpy.typing as npt
 import scipy
 import scipy.sparse as sp
+from _common import ALPHA, guarded_main, parse_sizes, scenario_for, stable_law
 
-from cohesive.agent.gains import lemma1_beta_max
 from cohesive.agent.trajectory import filtered_step
-from cohesive.protocols.scenario import Law, Scenario
+from cohesive.protocols.scenario import Law
 from cohesive.twin.network import Network
 from cohesive.twin.simulate import simulate
-from cohesive.twin.topologies import chain, grid
 
 Array = npt.NDArray[np.float64]
 Loop = Callable[[], None]
@@ -39,8 +38,6 @@ Prepare = Callable[[int], Loop]
 """Sets up, untimed, a run of the given number of steps."""
 
 DEFAULT_SIZES = (4, 100, 10_000, 100_000)
-ALPHA = 0.1
-"""DSR α [1/s]; β is set per network from its Gershgorin bound."""
 STEP = (0.0, 0.5, 0.0)
 CUTOFF = 0.1
 CALIBRATION_S = 0.1
@@ -71,37 +68,6 @@ class Row:
     ratio: float
     sim_us_per_robot_step: float
     build_s: float
-
-
-def parse_sizes(text: str) -> tuple[int, ...]:
-    """'4,100,1e4' → (4, 100, 10000); every size must be a positive integer."""
-    sizes = tuple(int(float(part)) for part in text.split(",") if part.strip())
-    if not sizes or min(sizes) < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: give positive robot counts, e.g. 4,100")
-    return sizes
-
-
-def scenario_for(n: int, topology: str) -> tuple[Scenario, str]:
-    """A chain of n robots, or the square grid nearest to n robots, and its shape's name."""
-    if topology == "grid":
-        side = max(1, round(math.sqrt(n)))
-        return grid(side, side), f"grid {side}×{side}"
-    return chain(n), "chain"
-
-
-def gershgorin_bound(network: Network) -> float:
-    """max_k Σ_j |K_kj| [N/m], an upper bound on λ_max of the pinned Laplacian K."""
-    pinned = network.pinned_laplacian
-    return float(np.max(abs(pinned).sum(axis=1)))
-
-
-def stable_law(network: Network, dt: float) -> Law:
-    """A DSR law with β = 1/bound, half Lemma 1's limit, so long runs stay finite."""
-    bound = gershgorin_bound(network)
-    beta = 1.0 / bound
-    if not beta < lemma1_beta_max(bound, ALPHA, dt):
-        raise ValueError(f"beta = {beta:g} m/N is not stable on this network")
-    return Law(kind="dsr", alpha=ALPHA, beta=beta)
 
 
 def build_case(n: int, topology: str) -> Case:
@@ -277,9 +243,8 @@ def parser() -> argparse.ArgumentParser:
     return ap
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def run(args: argparse.Namespace) -> int:
     """Run the benchmark and print the table (or JSON)."""
-    args = parser().parse_args(argv)
     if args.seconds <= 0 or args.repeats < 1:
         parser().error("--seconds must be > 0 and --repeats ≥ 1")
     started = time.perf_counter()
@@ -307,6 +272,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     else:
         print(f"\nwhole run {wall_s:.1f} s")
     return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Parse the command line and run (see ``_common.guarded_main``)."""
+    return guarded_main("sim.py", parser(), run, argv)
 
 
 if __name__ == "__main__":

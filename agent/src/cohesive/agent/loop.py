@@ -184,7 +184,8 @@ class AgentLoop:
                 self._hold()
             self._publish(step, reading, np.zeros(3), origin)
             return
-        self._ages.append(reading.age)
+        if self.running:
+            self._ages.append(reading.age)
         self._misses = 0
         if self.fault:
             self.fault = ""
@@ -274,9 +275,10 @@ class AgentLoop:
                 self._overruns += skipped
                 index += skipped
                 deadline = start + index * dt
-            self._jitter.append(abs(began - deadline))
-            if self._last_start is not None:
-                self._periods.append(began - self._last_start)
+            if self.running:
+                self._jitter.append(abs(began - deadline))
+                if self._last_start is not None:
+                    self._periods.append(began - self._last_start)
             self._last_start = began
             self._drain()
             self._update(self.steps, self.driver.read(), deadline + dt)

@@ -192,12 +192,14 @@ def decode(payload: bytes, kind: type[T]) -> T:
 
 
 def _finite(value: Any) -> bool:
-    if isinstance(value, float):
+    """Whether every float in ``value`` (tuples, lists, dicts and structs, nested) is finite."""
+    kind = type(value)
+    if kind is float:
         return math.isfinite(value)
-    if isinstance(value, tuple | list):
-        return all(_finite(item) for item in value)
-    if isinstance(value, dict):
-        return all(_finite(item) for item in value.values())
+    if kind is tuple or kind is list:
+        return all(math.isfinite(item) if type(item) is float else _finite(item) for item in value)
+    if kind is dict:
+        return _finite(list(value.values()))
     if isinstance(value, msgspec.Struct):
         return _finite(msgspec.structs.astuple(value))
     return True
