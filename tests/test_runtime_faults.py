@@ -170,7 +170,7 @@ def _malformed(kind: type[msgspec.Struct], valid: msgspec.Struct) -> list[bytes]
 
 STATE = RobotState(robot="r1", step=0, time=0.0, position=(0.0, 0.0, 0.0),
                    origin=(0.0, 0.0, 0.0), force=(0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0),
-                   hold_after=0.0, law="dsr", running=True)  # fmt: skip
+                   command_time=0.0, hold_after=0.0, law="dsr", running=True)  # fmt: skip
 
 
 @pytest.mark.parametrize("clock", ["lockstep", "realtime"])

@@ -36,7 +36,8 @@ from cohesive.protocols.scenario import Law, Scenario
 Array = npt.NDArray[np.float64]
 
 STALE_READINGS = 2
-"""Consecutive missing force readings (more than δt without one) that trigger a safe stop."""
+"""Consecutive missing force readings that trigger a safe stop; a single one is bridged by
+holding the last sample (network readings have rare latency outliers)."""
 HEALTH_PERIOD = 1.0
 """Seconds between health reports."""
 MIN_REMAINING = 0.25
@@ -85,6 +86,7 @@ class AgentLoop:
         self.steps = 0
         self.dropped: Counter[str] = Counter()
         self._misses = 0
+        self._last_force: Array | None = None
         self._velocity = np.zeros(3)
         self._hold_after = 0.0
         self._command_end = clock.now()
@@ -177,25 +179,30 @@ class AgentLoop:
         to its target by that instant, where it holds. None in lockstep, where no time passes
         between reading and command."""
         origin = reading.position
-        if reading.force is None:
+        force = reading.force
+        if force is None:
             self._misses += 1
             if self._misses >= STALE_READINGS and not self.fault:
                 self.fault = "stale force reading"
                 self._hold()
-            self._publish(step, reading, np.zeros(3), origin)
-            return
-        if self.running:
-            self._ages.append(reading.age)
-        self._misses = 0
+            if self.fault or self._last_force is None:
+                self._publish(step, reading, np.zeros(3), origin)
+                return
+            force = self._last_force  # one missed reading: hold the last sample
+        else:
+            self._misses = 0
+            self._last_force = force
+            if self.running:
+                self._ages.append(reading.age)
         if self.fault:
             self.fault = ""
             self.controller.reset()
         if not self.running:
             self._hold()
-            self._publish(step, reading, reading.force, origin)
+            self._publish(step, reading, force, origin)
             return
         source = 0.0 if self.source is None else self.source.value
-        velocity = self.controller.update(reading.position, reading.force, source)
+        velocity = self.controller.update(reading.position, force, source)
         if self.source is not None:
             self.source.advance()
         duration = self.scenario.dt
@@ -209,7 +216,7 @@ class AgentLoop:
         self._velocity = self.driver.command(velocity, duration)
         self._hold_after = duration
         self._command_end = self.clock.now() + duration
-        self._publish(step, reading, reading.force, origin)
+        self._publish(step, reading, force, origin)
 
     def _hold(self) -> None:
         self._velocity = self.driver.command(np.zeros(3), 0.0)
@@ -227,6 +234,7 @@ class AgentLoop:
                 origin=_vector(origin),
                 force=_vector(force),
                 velocity=_vector(self._velocity),
+                command_time=self._command_end - self._hold_after,
                 hold_after=self._hold_after,
                 source=source,
                 law=self.controller.law.kind,

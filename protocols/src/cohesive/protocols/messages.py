@@ -44,6 +44,8 @@ class RobotState(Message, frozen=True, kw_only=True):
     """Force reading f_k[m] the law used, coupling included [N; world frame]."""
     velocity: Vector3
     """Velocity commanded from ``origin`` [m/s; world frame]."""
+    command_time: float
+    """Agent's monotonic clock when the command went out [s]."""
     hold_after: float
     """The command lasts this long after it went out; then the robot holds [s]."""
     source: Vector3 | None = None

@@ -44,6 +44,8 @@ STARTUP_TIMEOUT = 30.0
 """Seconds for every child to come up (16 agents importing numpy on 2 cores take a while)."""
 GRACE = 5.0
 """Seconds a child gets to exit after SIGTERM before SIGKILL."""
+WARMUP = 1.0
+"""Real time: seconds the robots run at rest before the goal, so start-up stalls are over."""
 VERDICT_WAIT = 1.0
 """Seconds to wait for the twin to say why a trial failed before saying it ourselves."""
 
@@ -65,6 +67,8 @@ class Observed:
     alive: set[str] = field(default_factory=set)
     lost: list[str] = field(default_factory=list)
     dropped: int = 0
+    measuring: bool = False
+    """Set once the goal is out: timing figures count from then on."""
     changed: threading.Event = field(default_factory=threading.Event)
 
 
@@ -176,7 +180,7 @@ class Launcher:
             return
         with self.observed.lock:
             self.observed.health[health.robot] = health
-            if health.steps > 0:
+            if self.observed.measuring:
                 self.observed.jitter_p99_ms = max(self.observed.jitter_p99_ms, health.jitter_p99_ms)
                 self.observed.sensing_age_p99_ms = max(
                     self.observed.sensing_age_p99_ms, health.sensing_age_p99_ms
@@ -270,26 +274,51 @@ class Launcher:
             raise LaunchError(f"no reply to {command.kind} from {', '.join(missing) or 'the twin'}")
 
     def run(self) -> TrialMetrics:
-        """Launch, run and observe the trial; LaunchError names what went wrong."""
+        """Launch, run and observe the trial; LaunchError names what went wrong.
+
+        Lockstep sends the goal before the first step, as the simulator starts. Real time
+        starts every robot at rest, lets the processes settle for ``WARMUP`` seconds, then sends
+        the goal; the metrics cover ``duration`` from the goal on.
+        """
         session = self._open()
         logs = Path(self._logs.name)
         plan = self.plan
+        dt = plan.scenario.dt
+        steps = max(1, round(plan.duration / dt))
+        realtime = plan.clock == "realtime"
         for robot_id in plan.agents:
             argv = [*_command_argv("agent", plan, self.endpoint, self.fleet), "--robot", robot_id]
             self.children.append(Child(robot_id, argv, logs))
         self.progress(f"starting {len(plan.agents)} agents")
         self._wait(self._agents_up, "the agents' liveliness tokens", STARTUP_TIMEOUT)
+        twin_duration = plan.duration + (WARMUP + VERDICT_WAIT if realtime else 0.0)
         twin_argv = _command_argv("twin", plan, self.endpoint, self.fleet)
-        twin_argv += ["--agents", ",".join(plan.agents) or "none", "--duration", str(plan.duration)]
+        twin_argv += ["--agents", ",".join(plan.agents) or "none", "--duration", str(twin_duration)]
         self.children.append(Child("twin", twin_argv, logs))
         self._wait(self._twin_phase("ready"), "the twin", STARTUP_TIMEOUT)
-        self._command(session, Command(kind="goal", goal=plan.scenario.trajectory.step))
+        goal = Command(kind="goal", goal=plan.scenario.trajectory.step)
+        first = 0
+        if not realtime:
+            self._command(session, goal)
         self._command(session, Command(kind="start"))
-        steps = max(1, round(plan.duration / plan.scenario.dt))
+        if realtime:
+            self.progress(f"warming up for {WARMUP:g} s")
+            self._wait(
+                self._snapshots_from(round(WARMUP / dt)),
+                "the twin's snapshots",
+                WARMUP + STARTUP_TIMEOUT,
+            )
+            with self.observed.lock:
+                first = max(self.observed.snapshots) + 1
+            self._command(session, goal)
+        with self.observed.lock:
+            self.observed.measuring = True
         self.progress(f"running {steps} steps ({plan.clock})")
-        twin = self.children[-1]
+        last = first + steps
         next_report = time.monotonic() + 1.0
         while True:
+            if realtime and self._snapshots_from(last)() == "":
+                break
             status = self._twin_phase("done")()
             if status == "":
                 break
@@ -298,18 +327,25 @@ class Launcher:
             self._check_children()
             if time.monotonic() >= next_report:
                 with self.observed.lock:
-                    seen = len(self.observed.snapshots)
-                self.progress(f"step {seen}/{steps + 1}")
+                    seen = max(self.observed.snapshots, default=0) - first
+                self.progress(f"step {max(seen, 0)}/{steps}")
                 next_report += 1.0
             self.observed.changed.wait(0.05)
             self.observed.changed.clear()
-        twin.process.wait(GRACE)
-        return self._metrics(steps)
+        return self._metrics(first, steps)
 
-    def _metrics(self, steps: int) -> TrialMetrics:
+    def _snapshots_from(self, step: int) -> Callable[[], str | None]:
+        def seen() -> str | None:
+            with self.observed.lock:
+                return "" if step in self.observed.snapshots else None
+
+        return seen
+
+    def _metrics(self, first: int, steps: int) -> TrialMetrics:
         with self.observed.lock:
             snapshots = dict(self.observed.snapshots)
-        missing = [m for m in range(steps + 1) if m not in snapshots]
+        window = range(first, first + steps + 1)
+        missing = [m for m in window if m not in snapshots]
         if missing:
             raise LaunchError(
                 f"{len(missing)} of {steps + 1} network snapshots were not received "
@@ -318,7 +354,7 @@ class Launcher:
         scenario = self.plan.scenario
         n = len(scenario.robots)
         metrics = TrialMetrics(np.array(scenario.trajectory.step), scenario.dt, steps + 1)
-        for m in range(steps + 1):
+        for m in window:
             snapshot = snapshots[m]
             positions = np.frombuffer(snapshot.positions, dtype="<f8").reshape(n, 3)
             forces = np.frombuffer(snapshot.forces, dtype="<f8").reshape(n, 3)

@@ -7,6 +7,7 @@ queryable, which answers in place. Malformed payloads are counted per key kind.
 
 from __future__ import annotations
 
+import math
 import queue
 import threading
 from collections import Counter
@@ -37,10 +38,12 @@ LIVELINESS_QUEUE = 100_000
 
 @dataclass(frozen=True)
 class Received:
-    """A robot state and when the twin received it (twin's monotonic clock [s])."""
+    """A robot state, when the twin received it, and when its command went out, both on the
+    twin's monotonic clock [s]."""
 
     state: RobotState
     at: float
+    commanded: float
 
 
 class TwinNode:
@@ -55,6 +58,7 @@ class TwinNode:
         self.lost: list[str] = []
         """Robots whose token went away, in order."""
         self.latest: dict[str, Received] = {}
+        self._offsets: dict[str, float] = {}
         self.states: queue.SimpleQueue[Received] = queue.SimpleQueue()
         self.commands: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
         """(robot id or "twin", query) for the loop to answer."""
@@ -102,8 +106,13 @@ class TwinNode:
             with self.lock:
                 self.dropped["state"] += 1
             return
-        received = Received(state, self._clock.now())
+        now = self._clock.now()
         with self.lock:
+            # The smallest (receipt − send) seen is the clock offset plus the fastest delivery;
+            # a late delivery then does not shift the robot's motion in the twin's model.
+            offset = min(self._offsets.get(state.robot, math.inf), now - state.command_time)
+            self._offsets[state.robot] = offset
+            received = Received(state, now, state.command_time + offset)
             self.latest[state.robot] = received
         self.states.put(received)
 

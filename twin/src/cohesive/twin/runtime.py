@@ -213,7 +213,7 @@ class Twin:
                     out[k] = 0.0
                     continue
                 state = received.state
-                ahead = min(max(when - received.at, 0.0), state.hold_after)
+                ahead = min(max(when - received.commanded, 0.0), state.hold_after)
                 out[k] = np.add(state.origin, np.multiply(state.velocity, ahead))
             motion = self.motion
         ahead = min(max(when - motion.since, 0.0), motion.duration)

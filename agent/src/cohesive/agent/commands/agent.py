@@ -17,6 +17,10 @@ from typing import TextIO
 
 from cohesive.protocols.session import add_network_arguments
 
+SENSE_TIMEOUT = 0.5
+"""A soft robot waits this fraction of δt for its force; a reading later than that is missed,
+and the loop bridges a single miss with the last sample."""
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cohesive agent``."""
@@ -32,6 +36,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace, out: TextIO) -> int:
     """Run ``cohesive agent`` until stopped; returns the exit code."""
+    import gc
+
     from cohesive.agent.clock import FakeClock, MonotonicClock
     from cohesive.agent.drivers import HeldForce, SimDriver
     from cohesive.agent.gains import check_law, file_origins, pinned_eigenvalues
@@ -56,12 +62,14 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     with open_session(options, "client") as session:
         clock = FakeClock() if lockstep else MonotonicClock()
         held = HeldForce() if lockstep else None
-        forces = held or QueriedForce(session, options.fleet, args.robot, scenario.dt / 2)
+        timeout = SENSE_TIMEOUT * scenario.dt
+        forces = held or QueriedForce(session, options.fleet, args.robot, timeout)
         with (
             ZenohTransport(session, options.fleet, args.robot, lockstep) as transport,
             SimDriver(clock, forces) as driver,
         ):
             loop = AgentLoop(scenario, args.robot, law, lambdas, driver, clock, transport, held)
+            gc.freeze()  # what start-up allocated is never collected: shorter pauses in the loop
             with stop_on_signals(loop.stop):
                 if lockstep:
                     loop.run_lockstep()
