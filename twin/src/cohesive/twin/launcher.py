@@ -332,6 +332,8 @@ class Launcher:
                 next_report += 1.0
             self.observed.changed.wait(0.05)
             self.observed.changed.clear()
+        # "done" and the last snapshot travel on different keys, in no guaranteed order.
+        self._wait(self._snapshots_from(last), "the last snapshot", GRACE)
         return self._metrics(first, steps)
 
     def _snapshots_from(self, step: int) -> Callable[[], str | None]:

@@ -49,7 +49,9 @@ class Received:
 class TwinNode:
     """Zenoh entities of a twin. ``close`` (or ``with``) on every exit path."""
 
-    def __init__(self, session: zenoh.Session, fleet: str, virtual: list[str], clock: Any) -> None:
+    def __init__(
+        self, session: zenoh.Session, fleet: str, virtual: list[str], clock: Any, lockstep: bool
+    ) -> None:
         self._session = session
         self._clock = clock
         self.fleet = fleet
@@ -67,7 +69,12 @@ class TwinNode:
         self.changed = threading.Event()
         block = zenoh.CongestionControl.BLOCK
         self._tick = session.declare_publisher(keys.twin(fleet, "tick"), congestion_control=block)
-        self._snapshot = session.declare_publisher(keys.twin(fleet, "snapshot"))
+        # Lockstep observers need every step, and the loop waits on the agents anyway; real time
+        # must never wait, so there a congested observer loses snapshots instead.
+        self._snapshot = session.declare_publisher(
+            keys.twin(fleet, "snapshot"),
+            congestion_control=block if lockstep else zenoh.CongestionControl.DROP,
+        )
         self._status = session.declare_publisher(
             keys.twin(fleet, "status"), congestion_control=block
         )

@@ -99,7 +99,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         virtual = [rid for rid in scenario.robot_ids if rid not in agents]
         hardware = parse_ids(args.hardware, agents, "--hardware") if agents else []
         clock = MonotonicClock()
-        with TwinNode(session, options.fleet, virtual, clock) as node:
+        with TwinNode(session, options.fleet, virtual, clock, args.clock == "lockstep") as node:
             twin = Twin(scenario, network, law, agents, node, clock, steps, hardware)
             node.serve_sensing(twin.answer_sensing)
             with stop_on_signals(twin.finished.set):
