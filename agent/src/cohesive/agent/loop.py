@@ -65,6 +65,7 @@ class AgentLoop:
         clock: Clock,
         transport: Transport,
         held_force: HeldForce | None = None,
+        dropped: Counter[str] | None = None,
     ) -> None:
         robot = next(r for r in scenario.robots if r.id == robot_id)
         self.scenario = scenario
@@ -84,7 +85,8 @@ class AgentLoop:
         self.running = False
         self.fault = ""
         self.steps = 0
-        self.dropped: Counter[str] = Counter()
+        self.dropped: Counter[str] = Counter() if dropped is None else dropped
+        """Malformed messages dropped, per key kind; shared with the driver's sensing."""
         self._misses = 0
         self._last_force: Array | None = None
         self._velocity = np.zeros(3)

@@ -7,6 +7,7 @@ from its neighbours' positions at that same instant, so the reading is never a s
 from __future__ import annotations
 
 import time
+from collections import Counter
 
 import numpy as np
 import numpy.typing as npt
@@ -21,12 +22,20 @@ Array = npt.NDArray[np.float64]
 class QueriedForce:
     """ForceSource over a Zenoh query; ``timeout`` [s] bounds each reading (a miss is None)."""
 
-    def __init__(self, session: zenoh.Session, fleet: str, robot_id: str, timeout: float) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        fleet: str,
+        robot_id: str,
+        timeout: float,
+        dropped: Counter[str],
+    ) -> None:
         self._session = session
         self._key = keys.twin_sense(fleet, robot_id)
         self._robot = robot_id
         self._timeout = timeout
-        self.malformed = 0
+        self._dropped = dropped
+        """Where malformed replies are counted (the agent's health reports it)."""
 
     def sense(self, position: Array) -> tuple[Array, float] | None:
         """The force [N] at ``position`` [m] now, and the round trip [s]; None on a miss."""
@@ -42,7 +51,7 @@ class QueriedForce:
             try:
                 sensed = decode(reply.ok.payload.to_bytes(), SensedForce)
             except MessageError:
-                self.malformed += 1
+                self._dropped["sense"] += 1
                 continue
             return np.array(sensed.force, dtype=np.float64), time.monotonic() - began
         return None

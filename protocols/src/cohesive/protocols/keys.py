@@ -1,6 +1,8 @@
 """Zenoh key expressions: every key is built here, under ``cohesive/<fleet>/…``.
 
-The fleet name is in every key, so several trials share one network without crosstalk.
+The fleet name is in every key, so several trials share one network without crosstalk. A sense
+query answers a soft robot's simulated sensor, or a hardware robot's coupling force (emulated
+physics for springs whose other end is virtual, not robot-to-robot communication).
 
 | key | publisher → subscriber | message |
 | --- | --- | --- |
@@ -8,8 +10,7 @@ The fleet name is in every key, so several trials share one network without cros
 | robot/<id>/health | agent → launcher, recorder | Health, once a second |
 | robot/<id>/command | operator → agent (query) | Command → CommandReply |
 | robot/<id>/alive | agent (liveliness token) | presence |
-| robot/<id>/coupling | twin → hardware agent | SensedForce, emulated physics |
-| twin/sense/<id> | soft agent → twin (query) | SenseRequest → SensedForce |
+| twin/sense/<id> | agent → twin (query) | SenseRequest → SensedForce (sensor or coupling) |
 | twin/tick | twin → agents (lockstep) | Tick |
 | twin/snapshot | twin → launcher, recorder, viewer | Snapshot, every step |
 | twin/status | twin → launcher | TwinStatus |
@@ -36,7 +37,7 @@ def check_fleet(fleet: str) -> str:
 
 
 def robot(fleet: str, robot_id: str, leaf: str) -> str:
-    """``cohesive/<fleet>/robot/<id>/<leaf>``; leaf is state, health, command, alive, coupling."""
+    """``cohesive/<fleet>/robot/<id>/<leaf>``; leaf is state, health, command or alive."""
     return f"{ROOT}/{fleet}/robot/{robot_id}/{leaf}"
 
 
@@ -58,11 +59,6 @@ def robot_command(fleet: str, robot_id: str) -> str:
 def robot_alive(fleet: str, robot_id: str) -> str:
     """A robot's liveliness token."""
     return robot(fleet, robot_id, "alive")
-
-
-def robot_coupling(fleet: str, robot_id: str) -> str:
-    """Emulated spring force on a hardware robot from springs with a virtual end."""
-    return robot(fleet, robot_id, "coupling")
 
 
 def every_robot(fleet: str, leaf: str) -> str:

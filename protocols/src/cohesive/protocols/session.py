@@ -17,6 +17,7 @@ from typing import Literal
 import zenoh
 
 from cohesive.protocols.errors import UserError
+from cohesive.protocols.keys import DEFAULT_FLEET
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 LEASE_MS = 1000
@@ -32,7 +33,7 @@ class NetworkOptions:
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
     config_file: str | None = None
-    fleet: str = "default"
+    fleet: str = DEFAULT_FLEET
 
     def for_router(self) -> NetworkOptions:
         """The options a router uses: listen on the default endpoint unless told otherwise."""
@@ -103,7 +104,7 @@ def add_network_arguments(parser: argparse.ArgumentParser) -> None:
         "--listen", action="append", default=[], metavar="ENDPOINT", help="endpoint to listen on"
     )
     group.add_argument("--zenoh-config", metavar="FILE", help="standard Zenoh JSON5 config")
-    group.add_argument("--fleet", default="default", help="trial name in every key")
+    group.add_argument("--fleet", default=DEFAULT_FLEET, help="trial name in every key")
 
 
 def network_options(args: argparse.Namespace) -> NetworkOptions:

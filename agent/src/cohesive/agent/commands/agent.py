@@ -37,6 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace, out: TextIO) -> int:
     """Run ``cohesive agent`` until stopped; returns the exit code."""
     import gc
+    from collections import Counter
 
     from cohesive.agent.clock import FakeClock, MonotonicClock
     from cohesive.agent.drivers import HeldForce, SimDriver
@@ -63,12 +64,15 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         clock = FakeClock() if lockstep else MonotonicClock()
         held = HeldForce() if lockstep else None
         timeout = SENSE_TIMEOUT * scenario.dt
-        forces = held or QueriedForce(session, options.fleet, args.robot, timeout)
+        dropped: Counter[str] = Counter()
+        forces = held or QueriedForce(session, options.fleet, args.robot, timeout, dropped)
         with (
             ZenohTransport(session, options.fleet, args.robot, lockstep) as transport,
             SimDriver(clock, forces) as driver,
         ):
-            loop = AgentLoop(scenario, args.robot, law, lambdas, driver, clock, transport, held)
+            loop = AgentLoop(
+                scenario, args.robot, law, lambdas, driver, clock, transport, held, dropped
+            )
             gc.freeze()  # what start-up allocated is never collected: shorter pauses in the loop
             with stop_on_signals(loop.stop):
                 if lockstep:
