@@ -6,6 +6,7 @@ same way the twin does.
 
 from __future__ import annotations
 
+import msgspec
 import numpy as np
 import numpy.typing as npt
 
@@ -125,7 +126,7 @@ def check_law(
 ) -> Law:
     """``law`` with its kind set to ``kind`` (if given), holding every gain that kind needs,
     each within its bound. Raises GainError otherwise."""
-    chosen = law if kind is None else _with_kind(law, kind)
+    chosen = law if kind is None else msgspec.structs.replace(law, kind=kind)
     for name in NEEDS[chosen.kind]:
         if getattr(chosen, name) is None:
             raise GainError(
@@ -139,9 +140,3 @@ def check_law(
 def file_origins(path: object) -> dict[str, str]:
     """Where each gain of a scenario file comes from, for error messages."""
     return {name: f"{path}: law.{name}" for name in ("alpha", "beta", "gamma")}
-
-
-def _with_kind(law: Law, kind: str) -> Law:
-    import msgspec
-
-    return msgspec.structs.replace(law, kind=kind)

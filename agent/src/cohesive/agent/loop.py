@@ -20,8 +20,8 @@ import numpy.typing as npt
 from cohesive.agent.clock import Clock, FakeClock
 from cohesive.agent.controller import Controller, SourceFilter
 from cohesive.agent.drivers import Driver, HeldForce, Reading
-from cohesive.agent.gains import GainError, check_law
 from cohesive.agent.transport import Inbound, Transport
+from cohesive.agent.validation import goal_problem, law_change_problem
 from cohesive.protocols.messages import (
     Command,
     CommandReply,
@@ -122,15 +122,10 @@ class AgentLoop:
     def _apply(self, command: Command) -> str:
         """Apply a valid command; returns why it was refused, or "" when accepted."""
         if command.kind == "goal":
-            if command.goal is None:
-                return "goal: a goal command needs goal = [x, y, z] [m]"
-            if not self.scenario.workspace.contains(command.goal):
-                ws = self.scenario.workspace
-                return (
-                    f"goal: {list(command.goal)} m is outside the workspace "
-                    f"{list(ws.lower)} … {list(ws.upper)} m"
-                )
-            if self.source is not None:
+            problem = goal_problem(command, self.scenario.workspace)
+            if problem:
+                return problem
+            if self.source is not None and command.goal is not None:
                 self.source.goal = np.array(command.goal, dtype=np.float64)
             return ""
         if command.kind == "start":
@@ -142,14 +137,9 @@ class AgentLoop:
             self.running = False
             self._hold()
             return ""
-        if command.law is None:
-            return 'set_law: needs law = "dsr" or "baseline"'
-        try:
-            check_law(
-                self.controller.law, self._lambdas, self.scenario.dt, _command_origin(), command.law
-            )
-        except GainError as exc:
-            return str(exc)
+        problem = law_change_problem(command, self.controller.law, self._lambdas, self.scenario.dt)
+        if problem or command.law is None:
+            return problem
         self.controller.set_law(command.law)
         return ""
 
@@ -316,7 +306,3 @@ class AgentLoop:
             self._held_force.value = np.array(force, dtype=np.float64)
             self.clock.set(tick.step * dt)
             self._update(tick.step, self.driver.read(), None)
-
-
-def _command_origin() -> dict[str, str]:
-    return {name: f"set_law: law.{name}" for name in ("alpha", "beta", "gamma")}

@@ -17,7 +17,7 @@ from typing import Literal
 import zenoh
 
 from cohesive.protocols.errors import UserError
-from cohesive.protocols.keys import DEFAULT_FLEET
+from cohesive.protocols.keys import DEFAULT_FLEET, check_fleet
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 LEASE_MS = 1000
@@ -109,8 +109,6 @@ def add_network_arguments(parser: argparse.ArgumentParser) -> None:
 
 def network_options(args: argparse.Namespace) -> NetworkOptions:
     """The NetworkOptions given on the command line."""
-    from cohesive.protocols.keys import check_fleet
-
     return NetworkOptions(
         connect=tuple(args.connect),
         listen=tuple(args.listen),

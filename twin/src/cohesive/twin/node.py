@@ -62,6 +62,8 @@ class TwinNode:
         self.latest: dict[str, Received] = {}
         self._offsets: dict[str, float] = {}
         self.states: queue.SimpleQueue[Received] = queue.SimpleQueue()
+        """Every state, for the lockstep collector; real time reads only ``latest``."""
+        self._lockstep = lockstep
         self.commands: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
         """(robot id or "twin", query) for the loop to answer."""
         self._twin_command = keys.twin(fleet, "command")
@@ -121,7 +123,8 @@ class TwinNode:
             self._offsets[state.robot] = offset
             received = Received(state, now, state.command_time + offset)
             self.latest[state.robot] = received
-        self.states.put(received)
+        if self._lockstep:
+            self.states.put(received)
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         robot_id = keys.robot_of(str(sample.key_expr))
@@ -176,6 +179,12 @@ class TwinNode:
     def command_key(self, target: str) -> str:
         """The concrete key a command for ``target`` (a robot id or "twin") is answered on."""
         return self._twin_command if target == "twin" else keys.robot_command(self.fleet, target)
+
+    def refuse(self, query: Any, kind: str, reason: str) -> None:
+        """Count a malformed or misdirected query of ``kind``, answer an error, finish it."""
+        self.count_drop(kind)
+        query.reply_err(reason.encode())
+        query.drop()
 
     @staticmethod
     def reply(query: Any, reply: Message, key: str | None = None) -> None:

@@ -20,7 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from cohesive.agent.clock import Clock
-from cohesive.agent.gains import GainError, check_law
+from cohesive.agent.validation import goal_problem, law_change_problem
 from cohesive.protocols.messages import (
     Command,
     CommandReply,
@@ -97,6 +97,9 @@ class Twin:
         self.finished = threading.Event()
         self._lambdas = network.spectrum.modes()
         self._rows = network.laplacian.tocsr()
+        self._slot = np.full(network.size, -1, dtype=np.intp)
+        """Each robot's row in the virtual block, or -1 for an agent."""
+        self._slot[self.virtual.indices] = np.arange(len(self.virtual.indices))
         self._phase: Phase = "ready"
         self._last_status = -math.inf
 
@@ -165,8 +168,9 @@ class Twin:
         """Apply a command for the twin itself (start and stop the trial) or for the virtual
         robots (start and stop their law); returns why it was refused, or ""."""
         if command.kind == "goal":
-            if command.goal is None or not self.scenario.workspace.contains(command.goal):
-                return f"goal: {command.goal} is missing or outside the workspace"
+            problem = goal_problem(command, self.scenario.workspace)
+            if problem or command.goal is None:
+                return problem
             self.source.goal = np.array(command.goal, dtype=np.float64)
         elif command.kind == "start" and to_twin:
             self.started.set()
@@ -179,13 +183,9 @@ class Twin:
         elif command.kind == "stop":
             self.virtual.running = False
         else:
-            if command.law is None:
-                return 'set_law: needs law = "dsr" or "baseline"'
-            origin = {n: f"set_law: law.{n}" for n in ("alpha", "beta", "gamma")}
-            try:
-                check_law(self.law, self._lambdas, self.scenario.dt, origin, command.law)
-            except GainError as exc:
-                return str(exc)
+            problem = law_change_problem(command, self.law, self._lambdas, self.scenario.dt)
+            if problem or command.law is None:
+                return problem
             self.virtual.controller.set_law(command.law)
         return ""
 
@@ -203,21 +203,26 @@ class Twin:
             step, time, positions, forces, deformation(positions), self.source.value
         )
 
-    def positions_at(self, when: float) -> Array:
-        """Every robot's position [m] at ``when``, following its last command."""
-        out = np.empty((self.network.size, 3))
+    def positions_at(self, when: float, robots: npt.NDArray[np.intp] | None = None) -> Array:
+        """Positions [m] at ``when`` of ``robots`` (scenario indices; default: all), each
+        following its last command."""
+        targets = np.arange(self.network.size) if robots is None else robots
+        out = np.empty((len(targets), 3))
+        slots = self._slot[targets]
+        virtual = slots >= 0
         with self.node.lock:
-            for rid, k in self.agent_index.items():
-                received = self.node.latest.get(rid)
+            for row in np.flatnonzero(~virtual):
+                received = self.node.latest.get(self.network.ids[targets[row]])
                 if received is None:
-                    out[k] = 0.0
+                    out[row] = 0.0
                     continue
                 state = received.state
                 ahead = min(max(when - received.commanded, 0.0), state.hold_after)
-                out[k] = np.add(state.origin, np.multiply(state.velocity, ahead))
+                out[row] = np.add(state.origin, np.multiply(state.velocity, ahead))
             motion = self.motion
         ahead = min(max(when - motion.since, 0.0), motion.duration)
-        out[self.virtual.indices] = motion.origin + motion.velocity * ahead
+        block = slots[virtual]
+        out[virtual] = motion.origin[block] + motion.velocity[block] * ahead
         return out
 
     def run_lockstep(self, timeout: float) -> None:
@@ -293,30 +298,27 @@ class Twin:
         try:
             request = decode(payload, SenseRequest)
         except MessageError as exc:
-            self.node.count_drop("sense")
-            query.reply_err(str(exc).encode())
-            query.drop()
+            self.node.refuse(query, "sense", str(exc))
             return
         k = self.agent_index.get(request.robot)
         coupling = request.kind == "coupling"
         if k is None or coupling != self.hardware[k]:
-            self.node.count_drop("sense")
             why = "an agent" if k is None else ("hardware" if coupling else "a soft robot")
-            query.reply_err(f"{request.robot} is not {why} in this trial".encode())
-            query.drop()
+            self.node.refuse(query, "sense", f"{request.robot} is not {why} in this trial")
             return
         rows = self._rows
         now = self.clock.now()
-        positions = self.positions_at(now)
-        positions[k] = request.position
         start, end = rows.indptr[k], rows.indptr[k + 1]
         neighbours, stiffness = rows.indices[start:end], rows.data[start:end]
+        own = np.array(request.position)
         if coupling:
             emulated = (neighbours != k) & ~self.hardware[neighbours]
             neighbours, stiffness = neighbours[emulated], -stiffness[emulated]
-            force = stiffness @ (positions[k] - positions[neighbours])
+            force = stiffness @ (own - self.positions_at(now, neighbours))
         else:
-            force = stiffness @ positions[neighbours]
+            positions = self.positions_at(now, neighbours)
+            positions[neighbours == k] = own
+            force = stiffness @ positions
         self.node.reply(
             query,
             SensedForce(

@@ -1,0 +1,39 @@
+"""Validation of operator commands that change what a robot does: a goal, a law change.
+
+Shared by the agent loop and the twin (for the robots it simulates), so both refuse the same
+commands with the same words. Each returns why a command is refused, or "" to accept it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+from cohesive.agent.gains import GainError, check_law, file_origins
+from cohesive.protocols.messages import Command
+from cohesive.protocols.scenario import Law, Workspace
+
+
+def goal_problem(command: Command, workspace: Workspace) -> str:
+    """Why a goal command cannot be taken: missing, or outside the workspace [m]."""
+    if command.goal is None:
+        return "goal: a goal command needs goal = [x, y, z] [m]"
+    if not workspace.contains(command.goal):
+        return (
+            f"goal: {list(command.goal)} m is outside the workspace "
+            f"{list(workspace.lower)} … {list(workspace.upper)} m"
+        )
+    return ""
+
+
+def law_change_problem(
+    command: Command, law: Law, lambdas: npt.NDArray[np.float64], dt: float
+) -> str:
+    """Why a set-law command cannot be taken: no law named, a gain missing or unstable."""
+    if command.law is None:
+        return 'set_law: needs law = "dsr" or "baseline"'
+    try:
+        check_law(law, lambdas, dt, file_origins("set_law"), command.law)
+    except GainError as exc:
+        return str(exc)
+    return ""
