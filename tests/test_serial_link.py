@@ -43,7 +43,7 @@ frames: st.SearchStrategy[Frame] = st.one_of(
         force_range=f32,
     ),
     st.builds(SensorReport, mcu_time_us=u32, position=vec, force=vec, status=u16),
-    st.builds(VelocityCommand, velocity=vec, duration_ms=u16),
+    st.builds(VelocityCommand, velocity=vec, duration_us=u32),
     st.builds(Stop, emergency=st.booleans()),
     st.builds(Heartbeat, time_us=u32),
     st.builds(ErrorReport, code=st.integers(0, 255), text=st.text(max_size=60)),
@@ -105,7 +105,7 @@ def test_splitter_recovers_every_frame_after_garbage(
             except FrameError:
                 bad += 1
     assert decoded[-len(messages) :] == messages
-    assert bad <= 1
+    assert bad <= garbage.count(DELIMITER) + 1  # each piece of garbage is one bad frame at most
 
 
 def test_wrong_version_unknown_type_and_bad_length_are_named() -> None:

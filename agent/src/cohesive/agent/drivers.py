@@ -4,8 +4,8 @@ A driver connects, reads (position and force, with the time of the reading), com
 velocity for a duration and returns what it actually sent (after clamping), stops and closes; it
 is a context manager. A command is position-target: the robot moves at the velocity for the
 duration and then holds where it arrived, so an update that starts late finds the robot on its
-target rather than past it. The serial driver for real microcontrollers implements the same
-interface.
+target rather than past it. The serial driver for real microcontrollers
+(``cohesive.agent.serial_driver``) implements the same interface.
 """
 
 from __future__ import annotations
@@ -34,6 +34,8 @@ class Reading:
     """Force the object exerts [N; world frame], or None when no fresh reading exists."""
     age: float = 0.0
     """How long obtaining the force took [s] (0 for a local sensor)."""
+    fault: str = ""
+    """Why the robot cannot be driven now (a lost serial link, no sensor reports), or ""."""
 
 
 class Driver(Protocol):

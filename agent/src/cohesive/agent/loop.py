@@ -172,6 +172,13 @@ class AgentLoop:
         between reading and command."""
         origin = reading.position
         force = reading.force
+        if reading.fault:
+            if self.fault != reading.fault:
+                self.fault = reading.fault
+                self.driver.stop()
+                self._hold()
+            self._publish(step, reading, np.zeros(3), origin)
+            return
         if force is None:
             self._misses += 1
             if self._misses >= STALE_READINGS and not self.fault:

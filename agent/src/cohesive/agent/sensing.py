@@ -1,4 +1,5 @@
-"""A soft robot's force sensor in real time: ask the twin at the instant of the reading.
+"""A soft robot's force sensor in real time: ask the twin at the instant of the reading (or,
+for a hardware robot, the coupling force of its springs to virtual robots).
 
 The request carries the robot's own measured position, and the twin answers with the force
 from its neighbours' positions at that same instant, so the reading is never a step stale.
@@ -8,6 +9,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -29,6 +31,7 @@ class QueriedForce:
         robot_id: str,
         timeout: float,
         dropped: Counter[str],
+        kind: Literal["sensor", "coupling"] = "sensor",
     ) -> None:
         self._session = session
         self._key = keys.twin_sense(fleet, robot_id)
@@ -36,11 +39,15 @@ class QueriedForce:
         self._timeout = timeout
         self._dropped = dropped
         """Where malformed replies are counted (the agent's health reports it)."""
+        self._kind: Literal["sensor", "coupling"] = kind
+        """"sensor": a soft robot's whole force; "coupling": a hardware robot's springs to
+        virtual robots only."""
 
     def sense(self, position: Array) -> tuple[Array, float] | None:
         """The force [N] at ``position`` [m] now, and the round trip [s]; None on a miss."""
         request = SenseRequest(
             robot=self._robot,
+            kind=self._kind,
             position=(float(position[0]), float(position[1]), float(position[2])),
         )
         began = time.monotonic()

@@ -26,6 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "goal": ("cohesive.twin.commands.goal", "send the leaders a new goal (operator)"),
     "stop": ("cohesive.twin.commands.stop", "stop every robot now (operator)"),
     "router": ("cohesive.twin.commands.router", "host a Zenoh router for a fleet"),
+    "emulate": ("cohesive.twin.commands.emulate", "emulate robots' hardware on serial ports"),
 }
 """Subcommand name → (module with add_arguments/run, one-line summary)."""
 

@@ -10,17 +10,14 @@ silently.
 
 from __future__ import annotations
 
-import math
-import re
-import tomllib
-import typing
-from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
 import msgspec
 
-from cohesive.protocols.errors import UserError
+from cohesive.protocols.config_file import ConfigError as ScenarioError
+from cohesive.protocols.config_file import parse_config, read_config
+from cohesive.protocols.hardware import Hardware
 
 Positive = Annotated[float, msgspec.Meta(gt=0.0)]
 Vector3 = tuple[float, float, float]
@@ -52,6 +49,11 @@ class Robot(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=Tru
     """Position where the object is undeformed [m; world frame]; displacements start here."""
     leader_stiffness: Positive | None = None
     """k̂_{k,d} [N/m], the virtual spring to the source; set only for leaders."""
+    force_sign: Literal[1, -1] = 1
+    """Hardware: +1 when the sensor reads the object's force f_k as positive along the world
+    axes, −1 when it is mounted the other way round."""
+    force_scale: Positive = 1.0
+    """Hardware: newtons per unit of the raw sensor reading (1 when the MCU reports newtons)."""
 
 
 class Spring(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
@@ -101,6 +103,8 @@ class Scenario(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=
     springs: list[Spring] = msgspec.field(default_factory=list)
     trajectory: Trajectory
     workspace: Workspace = Workspace()
+    hardware: Hardware = Hardware()
+    """The robots' hardware as the emulator plays it (``cohesive emulate``)."""
 
     @property
     def robot_ids(self) -> list[str]:
@@ -113,107 +117,18 @@ class Scenario(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=
         return max(1, round(self.trajectory.duration / self.dt))
 
 
-class ScenarioError(UserError):
-    """A scenario file that cannot be used: names the file, the field and what is allowed."""
-
-    def __init__(self, source: str, field: str, problem: str) -> None:
-        self.source = source
-        self.field = field
-        self.problem = problem
-        super().__init__(f"{source}: {field}: {problem}" if field else f"{source}: {problem}")
-
-
 def load_scenario(path: str | Path) -> Scenario:
     """Read, parse and validate a scenario file. Raises ``ScenarioError``."""
-    source = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ScenarioError(source, "", f"cannot read the file ({exc.strerror})") from None
-    except UnicodeDecodeError:
-        raise ScenarioError(source, "", "not a text file; a scenario is UTF-8 TOML") from None
-    return parse_scenario(text, source)
+    scenario = read_config(path, Scenario)
+    _check_graph(scenario, str(path))
+    return scenario
 
 
 def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
     """Parse and validate scenario TOML text; ``source`` names it in errors."""
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(source, "", f"not valid TOML ({exc})") from None
-    _check_keys(raw, Scenario, source, "")
-    _check_finite(raw, source, "")
-    try:
-        scenario = msgspec.convert(raw, type=Scenario)
-    except msgspec.ValidationError as exc:
-        field, problem = _split_validation_error(str(exc))
-        raise ScenarioError(source, field, problem) from None
+    scenario = parse_config(text, Scenario, source)
     _check_graph(scenario, source)
     return scenario
-
-
-def _join(path: str, key: str) -> str:
-    return f"{path}.{key}" if path else key
-
-
-def _struct_type(annotation: Any) -> type[msgspec.Struct] | None:
-    """The Struct type behind an annotation (unwrapping Annotated and Optional), if any."""
-    if typing.get_origin(annotation) is Annotated:
-        annotation = typing.get_args(annotation)[0]
-    if isinstance(annotation, type) and issubclass(annotation, msgspec.Struct):
-        return annotation
-    return None
-
-
-def _list_item_struct(annotation: Any) -> type[msgspec.Struct] | None:
-    if typing.get_origin(annotation) is Annotated:
-        annotation = typing.get_args(annotation)[0]
-    if typing.get_origin(annotation) is list:
-        return _struct_type(typing.get_args(annotation)[0])
-    return None
-
-
-def _check_keys(raw: Any, struct: type[msgspec.Struct], source: str, path: str) -> None:
-    """Reject keys the schema does not know, listing the allowed ones."""
-    if not isinstance(raw, Mapping):
-        return
-    hints = typing.get_type_hints(struct, include_extras=True)
-    allowed = struct.__struct_fields__
-    for key, value in raw.items():
-        if key not in allowed:
-            raise ScenarioError(
-                source, _join(path, key), f"unknown key; allowed here: {', '.join(allowed)}"
-            )
-        annotation = hints[key]
-        if (inner := _struct_type(annotation)) is not None:
-            _check_keys(value, inner, source, _join(path, key))
-        elif (item := _list_item_struct(annotation)) is not None and isinstance(value, list):
-            for index, element in enumerate(value):
-                _check_keys(element, item, source, f"{_join(path, key)}[{index}]")
-
-
-def _check_finite(raw: Any, source: str, path: str) -> None:
-    """Reject inf and nan anywhere (TOML allows them; no physical field does)."""
-    if isinstance(raw, float) and not math.isfinite(raw):
-        raise ScenarioError(source, path, f"{raw} is not allowed; every number must be finite")
-    if isinstance(raw, Mapping):
-        for key, value in raw.items():
-            _check_finite(value, source, _join(path, key))
-    elif isinstance(raw, Sequence) and not isinstance(raw, str):
-        for index, value in enumerate(raw):
-            _check_finite(value, source, f"{path}[{index}]")
-
-
-_AT = re.compile(r"^(?P<problem>.*) - at `\$(?P<path>[^`]*)`$")
-
-
-def _split_validation_error(message: str) -> tuple[str, str]:
-    """Turn msgspec's "Expected `float` > 0.0 - at `$.dt`" into ("dt", "expected float > 0.0")."""
-    match = _AT.match(message)
-    problem, path = (match["problem"], match["path"]) if match else (message, "")
-    problem = problem.replace("`", "")
-    problem = problem[:1].lower() + problem[1:]
-    return path.lstrip("."), problem
 
 
 def _check_graph(scenario: Scenario, source: str) -> None:
@@ -273,6 +188,7 @@ def _check_graph(scenario: Scenario, source: str) -> None:
 
 
 __all__ = [
+    "Hardware",
     "Law",
     "LawKind",
     "Robot",

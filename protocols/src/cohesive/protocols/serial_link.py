@@ -84,17 +84,17 @@ class SensorReport:
 
 @dataclass(frozen=True)
 class VelocityCommand:
-    """Host → MCU: move at ``velocity`` for ``duration_ms``, then hold (position target)."""
+    """Host → MCU: move at ``velocity`` for ``duration_us``, then hold (position target)."""
 
     TYPE: ClassVar[int] = 0x20
-    FORMAT: ClassVar[str] = "<3fH"
+    FORMAT: ClassVar[str] = "<3fI"
     velocity: Vector3
     """[m/s; robot frame]"""
-    duration_ms: int
-    """How long the command lasts before the robot holds [ms]."""
+    duration_us: int
+    """How long the command lasts before the robot holds [µs], from its receipt."""
 
     def pack_fields(self) -> tuple[Any, ...]:
-        return (*self.velocity, self.duration_ms)
+        return (*self.velocity, self.duration_us)
 
     @classmethod
     def from_fields(cls, fields: tuple[Any, ...]) -> VelocityCommand:

@@ -1,6 +1,7 @@
-"""``cohesive up``: one trial on this machine. It hosts the Zenoh router, starts one agent
-process per listed robot and the twin, sends the goal and start, watches the network state,
-and computes the trial's metrics from the snapshots it observed.
+"""``cohesive up``: one trial on this machine. It hosts the Zenoh router, starts the hardware
+emulator when robots are emulated, one agent process per listed robot (hardware robots with the
+serial driver) and the twin, sends the goal and start, watches the network state, and computes
+the trial's metrics from the snapshots it observed.
 
 Children are started with ``subprocess`` (never fork after a Zenoh session is open), each with
 its own log file; every exit path ends them: SIGTERM first, SIGKILL after a grace period.
@@ -40,6 +41,8 @@ from cohesive.twin.metrics import TrialMetrics
 
 M = TypeVar("M", bound=Message)
 
+EMULATOR_READY = "ready"
+"""The line ``cohesive emulate`` prints once its ports are up."""
 STARTUP_TIMEOUT = 30.0
 """Seconds for every child to come up (16 agents importing numpy on 2 cores take a while)."""
 GRACE = 5.0
@@ -82,6 +85,29 @@ class Plan:
     clock: str
     law: str
     duration: float
+    serial: dict[str, str] = field(default_factory=dict)
+    """Hardware robots on real ports: robot id → port URL."""
+    emulate: list[str] = field(default_factory=list)
+    """Hardware robots the emulator plays."""
+    seed: int | None = None
+    """The emulator's noise seed."""
+    rig: str | None = None
+    """The emulator's rig file."""
+
+    @property
+    def hardware(self) -> list[str]:
+        """Robots with hardware (emulated or real), in scenario order."""
+        return [r for r in self.scenario.robot_ids if r in self.serial or r in self.emulate]
+
+    def coupled(self, robot_id: str) -> bool:
+        """Whether a hardware robot has a spring to a robot without hardware."""
+        hardware = set(self.hardware)
+        for spring in self.scenario.springs:
+            if robot_id in spring.between:
+                other = spring.between[1] if spring.between[0] == robot_id else spring.between[0]
+                if other not in hardware:
+                    return True
+        return False
 
 
 class Child:
@@ -205,6 +231,9 @@ class Launcher:
         problem = ""
         for child in self.children:
             code = child.process.poll()
+            if code is not None and child.name == "emulator":
+                problem = f"the hardware emulator exited (code {code}): {child.tail()}"
+                break
             if code is not None and child.name != "twin":
                 problem = f"robot {child.name}: its agent process exited (code {code})"
                 break
@@ -286,14 +315,21 @@ class Launcher:
         dt = plan.scenario.dt
         steps = max(1, round(plan.duration / dt))
         realtime = plan.clock == "realtime"
+        ports = dict(plan.serial)
+        if plan.emulate:
+            ports.update(self._start_emulator(logs))
         for robot_id in plan.agents:
             argv = [*_command_argv("agent", plan, self.endpoint, self.fleet), "--robot", robot_id]
+            if robot_id in ports:
+                argv += ["--driver", "serial", "--port", ports[robot_id]]
+                argv += ["--coupling"] if plan.coupled(robot_id) else []
             self.children.append(Child(robot_id, argv, logs))
         self.progress(f"starting {len(plan.agents)} agents")
         self._wait(self._agents_up, "the agents' liveliness tokens", STARTUP_TIMEOUT)
         twin_duration = plan.duration + (WARMUP + VERDICT_WAIT if realtime else 0.0)
         twin_argv = _command_argv("twin", plan, self.endpoint, self.fleet)
         twin_argv += ["--agents", ",".join(plan.agents) or "none", "--duration", str(twin_duration)]
+        twin_argv += ["--hardware", ",".join(plan.hardware) or "none"]
         self.children.append(Child("twin", twin_argv, logs))
         self._wait(self._twin_phase("ready"), "the twin", STARTUP_TIMEOUT)
         goal = Command(kind="goal", goal=plan.scenario.trajectory.step)
@@ -335,6 +371,27 @@ class Launcher:
         # "done" and the last snapshot travel on different keys, in no guaranteed order.
         self._wait(self._snapshots_from(last), "the last snapshot", GRACE)
         return self._metrics(first, steps)
+
+    def _start_emulator(self, logs: Path) -> dict[str, str]:
+        """Start ``cohesive emulate`` for the emulated robots; their ports once it is ready."""
+        plan = self.plan
+        links = logs / "ports"
+        argv = [sys.executable, "-m", "cohesive.cli", "emulate", plan.scenario_path]
+        argv += ["--robots", ",".join(plan.emulate), "--links", str(links)]
+        argv += [] if plan.seed is None else ["--seed", str(plan.seed)]
+        argv += [] if plan.rig is None else ["--rig", plan.rig]
+        emulator = Child("emulator", argv, logs)
+        self.children.append(emulator)
+        self.progress(f"starting the emulator for {', '.join(plan.emulate)}")
+        deadline = time.monotonic() + STARTUP_TIMEOUT
+        while EMULATOR_READY not in emulator.log.read_text(errors="replace").split("\n"):
+            code = emulator.process.poll()
+            if code is not None:
+                raise LaunchError(f"the hardware emulator exited (code {code}): {emulator.tail()}")
+            if time.monotonic() > deadline:
+                raise LaunchError(f"timed out after {STARTUP_TIMEOUT:g} s waiting for the emulator")
+            time.sleep(0.05)
+        return {robot_id: str(links / robot_id) for robot_id in plan.emulate}
 
     def _snapshots_from(self, step: int) -> Callable[[], str | None]:
         def seen() -> str | None:

@@ -2,12 +2,16 @@
 
 The agent declares a liveliness token, answers commands (goal, start, stop, set-law) on its
 command key and reports health once a second. With --driver sim it is a soft robot: an ideal
-actuator whose force sensor the twin feeds. --clock lockstep makes the twin the clock (tests and
-fast trials); realtime ticks on this machine's monotonic clock.
+actuator whose force sensor the twin feeds. With --driver serial it drives the robot's
+microcontroller over --port (docs/serial-protocol.md): it tares the force sensor at start, stops
+the robot at once when the link fails, and resumes when it comes back. --coupling adds the
+twin's force from springs to virtual robots (a mixed trial). --clock lockstep makes the twin the
+clock (soft robots only); realtime ticks on this machine's monotonic clock.
 
 examples:
   cohesive agent scenarios/paper.toml --robot r1
   cohesive agent scenarios/paper.toml --robot r2 --clock lockstep --connect tcp/127.0.0.1:7447
+  cohesive agent scenarios/paper.toml --robot r1 --driver serial --port /dev/ttyACM0
 """
 
 from __future__ import annotations
@@ -27,7 +31,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", metavar="SCENARIO", help="scenario file (TOML)")
     parser.add_argument("--robot", required=True, metavar="ID", help="which robot this is")
     parser.add_argument(
-        "--driver", choices=["sim"], default="sim", help="sim: a soft robot fed by the twin"
+        "--driver",
+        choices=["sim", "serial"],
+        default="sim",
+        help="sim: a soft robot fed by the twin; serial: a microcontroller on --port",
+    )
+    parser.add_argument(
+        "--port",
+        metavar="URL",
+        help="serial port: /dev/tty…, socket://HOST:PORT or loop:// (any pyserial URL)",
+    )
+    parser.add_argument("--baud", type=int, default=115200, help="serial baud rate")
+    parser.add_argument(
+        "--coupling",
+        action="store_true",
+        help="serial: add the twin's emulated force from springs to virtual robots",
     )
     parser.add_argument("--clock", choices=["realtime", "lockstep"], default="realtime")
     parser.add_argument("--law", choices=["baseline", "dsr"], help="default: the scenario's")
@@ -40,11 +58,12 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     from collections import Counter
 
     from cohesive.agent.clock import FakeClock, MonotonicClock
-    from cohesive.agent.drivers import HeldForce, SimDriver
+    from cohesive.agent.drivers import Driver, HeldForce, SimDriver
     from cohesive.agent.gains import check_law, file_origins, pinned_eigenvalues
     from cohesive.agent.loop import AgentLoop
     from cohesive.agent.process import stop_on_signals
     from cohesive.agent.sensing import QueriedForce
+    from cohesive.agent.serial_driver import LinkConfig, SerialDriver
     from cohesive.agent.transport import ZenohTransport
     from cohesive.protocols.errors import UserError
     from cohesive.protocols.scenario import load_scenario
@@ -56,6 +75,13 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             f"--robot: {args.robot!r} is not in {args.scenario}; robots: "
             f"{', '.join(scenario.robot_ids)}"
         )
+    serial = args.driver == "serial"
+    if serial and not args.port:
+        raise UserError("--driver serial needs --port URL (for example /dev/ttyACM0)")
+    if not serial and (args.port or args.coupling):
+        raise UserError("--port and --coupling are for --driver serial")
+    if serial and args.clock == "lockstep":
+        raise UserError("--driver serial runs in real time; --clock lockstep is for soft robots")
     lambdas = pinned_eigenvalues(scenario)
     law = check_law(scenario.law, lambdas, scenario.dt, file_origins(args.scenario), args.law)
     options = network_options(args)
@@ -65,10 +91,24 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         held = HeldForce() if lockstep else None
         timeout = SENSE_TIMEOUT * scenario.dt
         dropped: Counter[str] = Counter()
-        forces = held or QueriedForce(session, options.fleet, args.robot, timeout, dropped)
+        driver: Driver
+        if serial:
+            robot = next(r for r in scenario.robots if r.id == args.robot)
+            config = LinkConfig(
+                args.port, args.baud, robot.force_sign * robot.force_scale, scenario.dt
+            )
+            coupling = (
+                QueriedForce(session, options.fleet, args.robot, timeout, dropped, "coupling")
+                if args.coupling
+                else None
+            )
+            driver = SerialDriver(config, clock, dropped, coupling)
+        else:
+            forces = held or QueriedForce(session, options.fleet, args.robot, timeout, dropped)
+            driver = SimDriver(clock, forces)
         with (
             ZenohTransport(session, options.fleet, args.robot, lockstep) as transport,
-            SimDriver(clock, forces) as driver,
+            driver,
         ):
             loop = AgentLoop(
                 scenario, args.robot, law, lambdas, driver, clock, transport, held, dropped

@@ -4,9 +4,16 @@ the twin for the rest, then the same metrics as `cohesive sim`, from the observe
 The router listens on tcp/127.0.0.1:7447 unless --listen says otherwise, so a recorder or
 viewer started by hand joins the trial. Ctrl-C ends every process cleanly.
 
+Hardware robots run real time, always as agent processes with the serial driver: --emulate
+starts `cohesive emulate` for them (ptys, rig physics), --serial ID=PORT uses real ports. Their
+springs to each other are physical; springs to the other robots are emulated by the twin.
+
 examples:
   cohesive up scenarios/paper.toml --clock lockstep --json
   cohesive up scenarios/paper.toml --agents r1,r2 --clock realtime --duration 20
+  cohesive up scenarios/paper.toml --emulate all --duration 20
+  cohesive up scenarios/paper.toml --emulate r1,r2 --agents none
+  cohesive up scenarios/paper.toml --serial r1=/dev/ttyACM0 --serial r2=/dev/ttyACM1
 """
 
 from __future__ import annotations
@@ -16,6 +23,7 @@ import json
 import sys
 from typing import TextIO
 
+from cohesive.protocols.scenario import Scenario
 from cohesive.protocols.session import add_network_arguments
 from cohesive.twin.commands.flags import positive
 
@@ -30,7 +38,55 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--law", choices=["baseline", "dsr"], help="default: the scenario's")
     parser.add_argument("--duration", type=positive, metavar="S", help="default: the file's")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    add_hardware_arguments(parser)
     add_network_arguments(parser)
+
+
+def add_hardware_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags that put robots on hardware (``up`` and ``trials``)."""
+    parser.add_argument(
+        "--emulate", metavar="all|ID,ID…", help="robots on the hardware emulator (serial ptys)"
+    )
+    parser.add_argument(
+        "--serial",
+        action="append",
+        default=[],
+        metavar="ID=PORT",
+        help="a robot on a real serial port (repeat per robot)",
+    )
+    parser.add_argument("--rig", metavar="RIG.toml", help="--emulate: the true rig")
+    parser.add_argument("--seed", type=int, help="--emulate: the noise seed")
+
+
+def parse_serial(values: list[str], known: list[str]) -> dict[str, str]:
+    """--serial ID=PORT flags as robot id → port."""
+    from cohesive.protocols.errors import UserError
+
+    ports: dict[str, str] = {}
+    for value in values:
+        robot_id, _, port = value.partition("=")
+        if robot_id not in known or not port:
+            raise UserError(f"--serial: {value!r} is not ID=PORT with ID one of {', '.join(known)}")
+        ports[robot_id] = port
+    return ports
+
+
+def hardware_plan(args: argparse.Namespace, scenario: Scenario) -> tuple[dict[str, str], list[str]]:
+    """(serial ports, emulated robots) from the flags, checked."""
+    from cohesive.protocols.errors import UserError
+    from cohesive.twin.commands.twin import parse_ids
+
+    known = scenario.robot_ids
+    serial = parse_serial(args.serial, known)
+    emulate = parse_ids(args.emulate, known, "--emulate") if args.emulate else []
+    both = sorted(set(serial) & set(emulate))
+    if both:
+        raise UserError(f"--serial and --emulate both name {', '.join(both)}; give each once")
+    if (serial or emulate) and args.clock == "lockstep":
+        raise UserError("hardware robots run in real time; drop --clock lockstep")
+    if (args.rig or args.seed is not None) and not emulate:
+        raise UserError("--rig and --seed are for --emulate")
+    return serial, emulate
 
 
 def run(args: argparse.Namespace, out: TextIO) -> int:
@@ -46,13 +102,21 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     law = check_law(
         scenario.law, network.spectrum.modes(), scenario.dt, file_origins(args.scenario), args.law
     )
+    serial, emulate = hardware_plan(args, scenario)
+    agents = (
+        set(parse_ids(args.agents, scenario.robot_ids, "--agents")) | set(serial) | set(emulate)
+    )
     plan = Plan(
         scenario_path=args.scenario,
         scenario=scenario,
-        agents=parse_ids(args.agents, scenario.robot_ids, "--agents"),
+        agents=[rid for rid in scenario.robot_ids if rid in agents],
         clock=args.clock,
         law=law.kind,
         duration=args.duration or scenario.trajectory.duration,
+        serial=serial,
+        emulate=emulate,
+        seed=args.seed,
+        rig=args.rig,
     )
     tty = sys.stderr.isatty()
 
@@ -84,6 +148,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         "steps": metrics.count - 1,
         "clock": plan.clock,
         "agents": plan.agents,
+        "hardware": plan.hardware,
         "virtual": virtual,
         "loop_jitter_p99_ms": observed.jitter_p99_ms,
         "sensing_age_p99_ms": observed.sensing_age_p99_ms,

@@ -1,0 +1,70 @@
+"""Play the microcontrollers of the listed robots and the physical springs between them, on
+ptys, in real time, until Ctrl-C.
+
+Each robot gets a pty behind a stable link (DIR/<id>), printed once ready as "<id> <path>".
+The physics runs at the [hardware] loop rate (1 kHz by default): a PI plus feed-forward velocity
+loop with a motor lag and a speed limit, quantised encoders, and load cells with noise and bias.
+--rig gives the true rig when it differs from the scenario (other stiffnesses, other hardware).
+
+examples:
+  cohesive emulate scenarios/paper.toml --robots all
+  cohesive agent scenarios/paper.toml --robot r1 --driver serial --port /tmp/cohesive-ports/r1
+  cohesive emulate scenarios/paper.toml --robots r1,r2 --rig stiffer.toml --seed 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+from typing import TextIO
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags of ``cohesive emulate``."""
+    parser.add_argument("scenario", metavar="SCENARIO", help="scenario file (TOML)")
+    parser.add_argument(
+        "--robots", default="all", metavar="all|ID,ID…", help="robots the emulator plays"
+    )
+    parser.add_argument("--rig", metavar="RIG.toml", help="the true rig: springs, [hardware]")
+    parser.add_argument("--seed", type=int, help="noise seed (default: fresh each run)")
+    parser.add_argument(
+        "--links",
+        metavar="DIR",
+        help="directory for the ports' stable links (default: a new temporary directory)",
+    )
+
+
+def run(args: argparse.Namespace, out: TextIO) -> int:
+    """Run ``cohesive emulate`` until SIGINT or SIGTERM; returns the exit code."""
+    import threading
+
+    from cohesive.agent.process import stop_on_signals
+    from cohesive.protocols.hardware import load_rig
+    from cohesive.protocols.scenario import load_scenario
+    from cohesive.twin.commands.twin import parse_ids
+    from cohesive.twin.emulation.emulator import Emulator
+
+    scenario = load_scenario(args.scenario)
+    robots = parse_ids(args.robots, scenario.robot_ids, "--robots")
+    pairs = {frozenset(spring.between) for spring in scenario.springs}
+    rig = load_rig(args.rig, pairs) if args.rig else None
+    with tempfile.TemporaryDirectory(prefix="cohesive-ports-") as default_links:
+        links = Path(args.links or default_links)
+        done = threading.Event()
+        with Emulator(scenario, robots, links, rig, args.seed) as emulator:
+            for robot_id, port in emulator.ports.items():
+                out.write(f"{robot_id} {port}\n")
+            out.write("ready\n")
+            out.flush()
+            with stop_on_signals(done.set):
+                done.wait()
+            stats = emulator.stats()
+        print(
+            f"cohesive emulate: {stats.ticks} physics steps, {sum(stats.commands.values())} "
+            f"commands, {sum(stats.bad_frames.values())} bad frames, "
+            f"{stats.skipped:.3f} s skipped after stalls",
+            file=sys.stderr,
+        )
+    return 0
