@@ -79,6 +79,21 @@ BROKEN = {
         "springs[2].between",
         "itself",
     ),
+    "force sign not ±1": (
+        _edit('id = "r2"', 'id = "r2"\nforce_sign = 2'),
+        "robots[1].force_sign",
+        "invalid enum value 2; allowed: 1, -1",
+    ),
+    "unknown hardware key": (
+        TEXT + "\n[hardware]\nmotor_lag = 0.1\n",
+        "hardware.motor_lag",
+        "allowed here: loop_rate",
+    ),
+    "loop rate under 1 kHz": (
+        TEXT + "\n[hardware]\nloop_rate = 500.0\n",
+        "hardware.loop_rate",
+        ">= 1000",
+    ),
     "unstable gamma": (_edit("gamma = 0.0193", "gamma = 0.5"), "law.gamma", "2/λ_max = 0.113247"),
     "unstable beta": (
         _edit("beta = 0.1092", "beta = 0.2"),
@@ -156,3 +171,18 @@ def test_error_carries_file_field_and_problem(tmp_path: Path) -> None:
     with pytest.raises(ScenarioError) as caught:
         load_scenario(path)
     assert (caught.value.source, caught.value.field) == (str(path), "dt")
+
+
+def test_rig_spring_must_be_one_of_the_scenarios(tmp_path: Path) -> None:
+    from cohesive.protocols.config_file import ConfigError
+    from cohesive.protocols.hardware import load_rig
+
+    rig = tmp_path / "rig.toml"
+    rig.write_text('[[springs]]\nbetween = ["r1", "r3"]\nstiffness = 4.0\n')
+    pairs = {frozenset(s.between) for s in load_scenario(PAPER).springs}
+    with pytest.raises(ConfigError) as caught:
+        load_rig(rig, pairs)
+    assert str(caught.value).startswith(f"{rig}: springs[0].between: the scenario has no spring")
+    rig.write_text("[hardware]\nforce_noise = -1.0\n")
+    with pytest.raises(ConfigError, match=r"hardware.force_noise: expected float >= 0"):
+        load_rig(rig, pairs)

@@ -52,7 +52,7 @@ BACKOFF_MAX = 1.0
 """Reconnection waits [s]: doubling from the first to the largest."""
 MAX_DURATION_US = 0xFFFFFFFF
 """The longest duration a velocity command carries [µs]."""
-FRESH_WAIT = 0.005
+FRESH_WAIT = 0.003
 """Seconds ``read`` waits for a fresh report when the latest is too old: when this process was
 the one that stalled, the next report is already on its way."""
 CLOCK_DRIFT = 1e-4
@@ -72,14 +72,16 @@ class LinkConfig:
     baud: int = 115200
     force_gain: float = 1.0
     """Newtons per raw sensor unit, with the sensor's sign (the robot's force_sign × scale)."""
-    report_timeout: float = 0.045
-    """A reading whose latest report is older than this [s] is a fault."""
+    report_timeout: float = 0.0225
+    """A reading whose latest report is older than this [s] is a fault; the agent uses
+    0.75 δt, so that a silent robot is stopped within 2 δt."""
 
 
 class _SampleClock:
     """Maps the MCU's µs clock (wrapping at 2³²) onto the host clock: the offset is the
-    smallest (receipt − sample) seen, allowed to rise by ``CLOCK_DRIFT``; a restarted MCU
-    resets it."""
+    smallest (receipt − sample) seen, allowed to rise by ``CLOCK_DRIFT``. A new one is made at
+    each handshake; within a session, time going back by less than half the wrap is a restart
+    and resets it."""
 
     def __init__(self) -> None:
         self._last_raw: int | None = None
@@ -196,6 +198,7 @@ class SerialDriver:
         with self._lock:
             if isinstance(message, Capabilities):
                 self._capabilities = message
+                self._clocks = _SampleClock()  # perhaps another MCU, or the same one restarted
                 self._problem = ""
             elif isinstance(message, SensorReport) and self._capabilities is not None:
                 self._report = message

@@ -27,6 +27,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "stop": ("cohesive.twin.commands.stop", "stop every robot now (operator)"),
     "router": ("cohesive.twin.commands.router", "host a Zenoh router for a fleet"),
     "emulate": ("cohesive.twin.commands.emulate", "emulate robots' hardware on serial ports"),
+    "calibrate": ("cohesive.twin.commands.calibrate", "measure the stiffnesses (paper IV-A)"),
+    "trials": ("cohesive.twin.commands.trials", "repeat emulated trials of both laws (mean ± std)"),
 }
 """Subcommand name → (module with add_arguments/run, one-line summary)."""
 

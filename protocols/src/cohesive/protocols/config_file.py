@@ -55,7 +55,20 @@ def parse_config(text: str, kind: type[S], source: str) -> S:
         return msgspec.convert(raw, type=kind)
     except msgspec.ValidationError as exc:
         field, problem = _split_validation_error(str(exc))
+        if problem.startswith("invalid enum value"):
+            problem += f"; allowed: {_choices(kind, field)}"
         raise ConfigError(source, field, problem) from None
+
+
+def _choices(kind: type[msgspec.Struct], field: str) -> str:
+    """The Literal values allowed at a dotted field path like ``robots[1].force_sign``."""
+    annotation: Any = kind
+    for part in re.sub(r"\[\d+\]", "", field).split("."):
+        struct = _struct_type(annotation) or _list_item_struct(annotation)
+        if struct is None:
+            return "see the documentation"
+        annotation = typing.get_type_hints(struct, include_extras=True)[part]
+    return ", ".join(repr(value) for value in typing.get_args(annotation))
 
 
 def _join(path: str, key: str) -> str:

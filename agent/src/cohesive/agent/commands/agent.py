@@ -24,6 +24,9 @@ from cohesive.protocols.session import add_network_arguments
 SENSE_TIMEOUT = 0.5
 """A soft robot waits this fraction of δt for its force; a reading later than that is missed,
 and the loop bridges a single miss with the last sample."""
+REPORT_TIMEOUT = 0.75
+"""A hardware robot whose latest sensor report is older than this fraction of δt is stopped: the
+next update at the latest notices, within 2 δt of the last report."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -94,9 +97,8 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         driver: Driver
         if serial:
             robot = next(r for r in scenario.robots if r.id == args.robot)
-            config = LinkConfig(
-                args.port, args.baud, robot.force_sign * robot.force_scale, scenario.dt
-            )
+            gain = robot.force_sign * robot.force_scale
+            config = LinkConfig(args.port, args.baud, gain, REPORT_TIMEOUT * scenario.dt)
             coupling = (
                 QueriedForce(session, options.fleet, args.robot, timeout, dropped, "coupling")
                 if args.coupling

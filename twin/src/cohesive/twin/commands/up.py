@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable
 from typing import TextIO
 
 from cohesive.protocols.scenario import Scenario
@@ -56,6 +57,16 @@ def add_hardware_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--rig", metavar="RIG.toml", help="--emulate: the true rig")
     parser.add_argument("--seed", type=int, help="--emulate: the noise seed")
+
+
+def status_line(tty: bool) -> Callable[[str], None]:
+    """A progress callback that rewrites one line of stderr on a terminal, silent otherwise."""
+
+    def progress(text: str) -> None:
+        if tty:
+            print(f"\r{text:60}", end="", file=sys.stderr, flush=True)
+
+    return progress
 
 
 def parse_serial(values: list[str], known: list[str]) -> dict[str, str]:
@@ -119,11 +130,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         rig=args.rig,
     )
     tty = sys.stderr.isatty()
-
-    def progress(text: str) -> None:
-        if tty:
-            print(f"\r{text:60}", end="", file=sys.stderr, flush=True)
-
+    progress = status_line(tty)
     launcher = Launcher(plan, network_options(args), progress)
     try:
         with interrupt_on_sigterm():
