@@ -16,6 +16,9 @@ physics for springs whose other end is virtual, not robot-to-robot communication
 | twin/status | twin → launcher | TwinStatus |
 | twin/command | launcher → twin (query) | Command → CommandReply |
 | twin/alive | twin (liveliness token) | presence |
+
+``whole_fleet`` matches every key of a fleet (what a recorder subscribes to), and
+``message_type`` says which struct a published key carries, as in the table.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from __future__ import annotations
 import re
 
 from cohesive.protocols.errors import UserError
+from cohesive.protocols.messages import Health, Message, RobotState, Snapshot, Tick, TwinStatus
 
 ROOT = "cohesive"
 DEFAULT_FLEET = "default"
@@ -82,3 +86,29 @@ def twin(fleet: str, leaf: str) -> str:
 def twin_sense(fleet: str, robot_id: str) -> str:
     """The twin's queryable that senses a soft robot's force at the instant of the reading."""
     return f"{ROOT}/{fleet}/twin/sense/{robot_id}"
+
+
+def whole_fleet(fleet: str) -> str:
+    """``cohesive/<fleet>/**``: every key of one fleet."""
+    return f"{ROOT}/{fleet}/**"
+
+
+_ROBOT_MESSAGES: dict[str, type[Message]] = {"state": RobotState, "health": Health}
+_TWIN_MESSAGES: dict[str, type[Message]] = {
+    "tick": Tick,
+    "snapshot": Snapshot,
+    "status": TwinStatus,
+}
+
+
+def message_type(key: str) -> type[Message] | None:
+    """The message struct published on a concrete key of any fleet; None for a key that no
+    publisher of the table above uses (queryables, liveliness tokens, unknown keys)."""
+    parts = key.split("/")
+    if parts[0] != ROOT:
+        return None
+    if len(parts) == 5 and parts[2] == "robot":
+        return _ROBOT_MESSAGES.get(parts[4])
+    if len(parts) == 4 and parts[2] == "twin":
+        return _TWIN_MESSAGES.get(parts[3])
+    return None
