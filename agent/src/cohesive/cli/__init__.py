@@ -26,6 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "goal": ("cohesive.twin.commands.goal", "send the leaders a new goal (operator)"),
     "stop": ("cohesive.twin.commands.stop", "stop every robot now (operator)"),
     "router": ("cohesive.twin.commands.router", "host a Zenoh router for a fleet"),
+    "record": ("cohesive.viewer.commands.record", "record a fleet's messages to MCAP (or salvage)"),
 }
 """Subcommand name → (module with add_arguments/run, one-line summary)."""
 
@@ -47,7 +48,7 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, ModuleType]]:
             module = importlib.import_module(module_name)
         except ModuleNotFoundError as exc:
             if exc.name and module_name.startswith(exc.name):
-                continue  # that package is not installed here (a robot has no twin)
+                continue  # that package is not installed here (a robot has no twin or viewer)
             raise
         modules[name] = module
         sub = subparsers.add_parser(

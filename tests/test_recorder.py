@@ -1,0 +1,456 @@
+"""The MCAP recorder and its salvage: a real lockstep trial recorded whole, payloads verbatim,
+SIGINT and SIGTERM finish an indexed file, kill -9 loses at most the last chunk, and bad input
+is one line with exit code 2. Every wait is on a readiness signal, bounded; ports are free ones.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import queue
+import signal
+import struct
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import msgspec
+import pytest
+import zenoh
+from mcap.reader import make_reader
+from mcap.records import Message as McapMessage
+
+from cohesive.protocols import keys
+from cohesive.protocols.messages import (
+    Health,
+    RobotState,
+    Snapshot,
+    Tick,
+    TwinStatus,
+    decode,
+    encode,
+)
+from cohesive.protocols.scenario import load_scenario
+from cohesive.protocols.session import NetworkOptions, open_session
+from cohesive.twin.launcher import Launcher, Plan
+from cohesive.viewer.recording import CHUNK_SIZE, Recording, schema_name, schema_of
+from cohesive.viewer.salvage import MAGIC, intact_records, salvage
+from tests.conftest import Outcome
+from tests.runtime import free_endpoint
+
+PAPER = "scenarios/paper.toml"
+TIMEOUT = 30.0
+"""Seconds any one wait may take before the test fails."""
+
+
+# --- helpers ----------------------------------------------------------------------------
+
+
+class RecorderProcess:
+    """``cohesive record`` as a child process; its stderr is read line by line on a thread."""
+
+    def __init__(self, endpoint: str, out: Path, fleet: str, *extra: str) -> None:
+        argv = [sys.executable, "-m", "cohesive.cli", "record", "--connect", endpoint]
+        self.process = subprocess.Popen(
+            [*argv, "--fleet", fleet, "--out", str(out), *extra],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        self.lines: queue.SimpleQueue[str] = queue.SimpleQueue()
+        self.seen: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.process.stderr is not None
+        for line in self.process.stderr:
+            self.lines.put(line.rstrip("\n"))
+        self.lines.put("")  # end of output
+
+    def wait_line(self, text: str) -> str:
+        """The first stderr line holding ``text``; fails on exit or after TIMEOUT."""
+        deadline = time.monotonic() + TIMEOUT
+        while True:
+            line = self.lines.get(timeout=max(deadline - time.monotonic(), 0.001))
+            self.seen.append(line)
+            if text in line:
+                return line
+            if line == "" and self.process.poll() is not None:
+                raise AssertionError(f"the recorder exited: {self.seen}")
+
+    def stop(self, sig: int) -> tuple[int, list[str]]:
+        """Send ``sig``; the exit code and every stderr line after the ones already seen."""
+        self.process.send_signal(sig)
+        code = self.process.wait(TIMEOUT)
+        rest = []
+        while (line := self.lines.get(timeout=TIMEOUT)) != "":
+            rest.append(line)
+        return code, rest
+
+    def end(self) -> None:
+        """End the process if a failed test left it running, printing what it said."""
+        if self.process.poll() is None:
+            self.process.terminate()
+            try:
+                self.process.wait(TIMEOUT)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+            with contextlib.suppress(queue.Empty):
+                while line := self.lines.get(timeout=1.0):
+                    self.seen.append(line)
+            print("recorder stderr:", *self.seen, sep="\n  ")
+
+
+@contextlib.contextmanager
+def recorder(endpoint: str, out: Path, fleet: str, *extra: str) -> Iterator[RecorderProcess]:
+    """A running recorder, past its "recording" line; killed on the way out if still alive."""
+    child = RecorderProcess(endpoint, out, fleet, *extra)
+    try:
+        child.wait_line("recording")
+        yield child
+    finally:
+        child.end()
+
+
+@contextlib.contextmanager
+def router(endpoint: str) -> Iterator[zenoh.Session]:
+    """A Zenoh router session in this process, listening on ``endpoint``."""
+    session = open_session(NetworkOptions(listen=(endpoint,)), "router")
+    try:
+        yield session
+    finally:
+        session.close()  # type: ignore[no-untyped-call]
+
+
+def wait_for(condition: Callable[[], bool], what: str) -> None:
+    """Poll ``condition`` every 20 ms until it holds; fail after TIMEOUT."""
+    deadline = time.monotonic() + TIMEOUT
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.02)  # polling interval, bounded above by TIMEOUT
+
+
+def wait_subscribed(publisher: zenoh.Publisher) -> None:
+    """Until a subscriber (the recorder's) matches ``publisher``."""
+    # matching_status is a MatchingStatus (the stub says bool, and any object is truthy)
+    wait_for(lambda: publisher.matching_status.matching, "the recorder's subscription")
+
+
+def recorded_so_far(path: Path) -> list[McapMessage]:
+    """The messages of a recording that may still be growing (its whole chunks)."""
+    with intact_records(path) as reading:
+        return [record for record in reading if isinstance(record, McapMessage)]
+
+
+def numbered(seq: int, size: int = 100) -> bytes:
+    """A payload that says its own sequence number."""
+    return struct.pack("<Q", seq) + bytes(size - 8)
+
+
+def read_indexed(path: Path) -> tuple[Any, list[tuple[Any, Any, McapMessage]], dict[str, Any]]:
+    """(summary, [(schema, channel, message)], {metadata name: pairs}) of a finished file."""
+    with path.open("rb") as handle:
+        reader = make_reader(handle)
+        summary = reader.get_summary()
+        assert summary is not None, f"{path} has no summary"
+        messages = list(reader.iter_messages())
+        info = {record.name: record.metadata for record in reader.iter_metadata()}
+    return summary, messages, info
+
+
+# --- keys and schemas -------------------------------------------------------------------
+
+
+def test_each_published_key_maps_to_its_message_type() -> None:
+    fleet = "f"
+    assert keys.message_type(keys.robot_state(fleet, "r1")) is RobotState
+    assert keys.message_type(keys.twin(fleet, "snapshot")) is Snapshot
+    assert keys.message_type(keys.twin(fleet, "tick")) is Tick
+    assert keys.message_type(keys.twin(fleet, "status")) is TwinStatus
+    assert keys.message_type(keys.robot_health(fleet, "r1")) is Health
+    for unknown in (keys.robot_command(fleet, "r1"), keys.twin_sense(fleet, "r1"), "other/x"):
+        assert keys.message_type(unknown) is None
+    assert keys.whole_fleet(fleet) == "cohesive/f/**"
+
+
+@pytest.mark.parametrize("kind", [RobotState, Snapshot, Tick, TwinStatus])
+def test_schemas_are_valid_json_schema_that_accepts_real_messages(kind: type[Any]) -> None:
+    schema = json.loads(schema_of(kind))
+    jsonschema.Draft202012Validator.check_schema(schema)
+    assert schema["$ref"] == f"#/$defs/{kind.__name__}"
+    assert schema_name(kind) == f"cohesive.protocols.messages.{kind.__name__}"
+
+
+# --- a real trial -----------------------------------------------------------------------
+
+
+class GatedLauncher(Launcher):
+    """A trial whose router, once up, runs ``on_router`` before any robot process starts."""
+
+    def __init__(self, plan: Plan, endpoint: str, on_router: Callable[[zenoh.Session], None]):
+        super().__init__(plan, NetworkOptions(listen=(endpoint,), fleet="rec"), lambda _: None)
+        self._on_router = on_router
+
+    def _open(self) -> zenoh.Session:
+        session = super()._open()
+        self._on_router(session)
+        return session
+
+
+@pytest.mark.slow
+def test_a_lockstep_trial_is_recorded_whole(tmp_path: Path) -> None:
+    out = tmp_path / "trial.mcap"
+    endpoint = free_endpoint()
+    scenario = load_scenario(PAPER)
+    plan = Plan(PAPER, scenario, scenario.robot_ids, "lockstep", "dsr", 3.0)
+    with contextlib.ExitStack() as stack:
+        children: list[RecorderProcess] = []
+
+        def start_recorder(session: zenoh.Session) -> None:
+            children.append(
+                stack.enter_context(recorder(endpoint, out, "rec", "--scenario", PAPER))
+            )
+            probe = session.declare_publisher(keys.twin("rec", "probe"))
+            wait_subscribed(probe)
+            probe.undeclare()  # type: ignore[no-untyped-call]
+
+        launcher = GatedLauncher(plan, endpoint, start_recorder)
+        try:
+            metrics = launcher.run()
+            steps = metrics.count - 1
+            wait_for(lambda: _snapshot_steps(out) == list(range(steps + 1)), "every snapshot")
+            code, lines = children[0].stop(signal.SIGINT)
+        finally:
+            launcher.close()
+    assert code == 0, lines
+    assert len(lines) == 1, lines
+    assert " messages on " in lines[0]
+    assert str(out) in lines[0]
+
+    summary, messages, info = read_indexed(out)
+    topics = [channel.topic for channel in summary.channels.values()]
+    assert len(topics) == len(set(topics)), "one channel per key"
+    expected = {keys.robot_state("rec", rid) for rid in scenario.robot_ids}
+    expected |= {keys.twin("rec", leaf) for leaf in ("tick", "snapshot", "status")}
+    assert expected <= set(topics), sorted(set(topics))
+    assert {m.channel_id for _, _, m in messages} == set(summary.channels)
+
+    validators = {}
+    for channel in summary.channels.values():
+        kind = keys.message_type(channel.topic)
+        assert kind is not None, channel.topic
+        schema = summary.schemas[channel.schema_id]
+        assert (schema.name, schema.encoding) == (schema_name(kind), "jsonschema")
+        assert json.loads(schema.data) == msgspec.json.schema(kind)
+        assert channel.message_encoding == "msgpack"
+        validators[channel.id] = (kind, jsonschema.Draft202012Validator(json.loads(schema.data)))
+    for _, channel, message in messages:
+        kind, validator = validators[channel.id]
+        decoded = decode(message.data, kind)  # the payload as it crossed the network
+        validator.validate(json.loads(msgspec.json.encode(decoded)))
+        assert 0 <= message.log_time - message.publish_time < 5_000_000_000  # router stamps
+
+    snapshots = [m for _, c, m in messages if c.topic == keys.twin("rec", "snapshot")]
+    assert steps == 100
+    assert [decode(m.data, Snapshot).step for m in snapshots] == list(range(steps + 1))
+    assert summary.statistics.message_count == len(messages)
+    assert summary.chunk_indexes
+    assert all(index.compression == "zstd" for index in summary.chunk_indexes)
+    assert info["scenario"] == {"path": PAPER, "text": Path(PAPER).read_text(encoding="utf-8")}
+    assert info["cohesive"]["cohesive-viewer version"] == metadata.version("cohesive-viewer")
+    assert info["cohesive"]["cohesive-protocols version"] == metadata.version("cohesive-protocols")
+    assert info["cohesive"]["fleet"] == "rec"
+
+
+def _snapshot_steps(path: Path) -> list[int]:
+    """Steps of the snapshots recorded so far, in file order."""
+    with intact_records(path) as reading:
+        records = list(reading)
+    snapshot_channels = {
+        r.id for r in records if getattr(r, "topic", None) == keys.twin("rec", "snapshot")
+    }
+    return [
+        decode(r.data, Snapshot).step
+        for r in records
+        if isinstance(r, McapMessage) and r.channel_id in snapshot_channels
+    ]
+
+
+# --- payloads, signals, kill -9 ---------------------------------------------------------
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_payloads_are_written_verbatim_and_a_signal_finishes_an_indexed_file(
+    tmp_path: Path, sig: int
+) -> None:
+    out = tmp_path / "verbatim.mcap"
+    endpoint = free_endpoint()
+    state = RobotState(
+        robot="r1",
+        step=7,
+        time=0.21,
+        position=(0.1, 0.2, 0.3),
+        origin=(0.1, 0.2, 0.3),
+        force=(-1.5, 0.0, 2.25),
+        velocity=(0.0, 0.01, 0.0),
+        command_time=0.21,
+        hold_after=0.03,
+        law="dsr",
+        running=True,
+    )
+    published = [
+        (keys.robot_state("vb", "r1"), encode(state)),
+        (keys.twin("vb", "probe"), b"\x00\xffnot msgpack\x80"),
+        (keys.twin("vb", "probe"), b""),
+    ]
+    with router(endpoint) as session, recorder(endpoint, out, "vb") as child:
+        publishers = {
+            key: session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+            for key, _ in published
+        }
+        for publisher in publishers.values():
+            wait_subscribed(publisher)
+        for key, payload in published:
+            publishers[key].put(payload)
+        wait_for(lambda: len(recorded_so_far(out)) == len(published), "the messages on disk")
+        code, lines = child.stop(sig)
+        for publisher in publishers.values():
+            publisher.undeclare()  # type: ignore[no-untyped-call]
+    assert code == 0, lines
+    assert len(lines) == 1, lines
+    assert lines[0].startswith("cohesive record: 3 messages on 2 channels")
+
+    summary, messages, _ = read_indexed(out)
+    assert [(c.topic, m.data) for _, c, m in messages] == published
+    assert decode(messages[0][2].data, RobotState) == state
+    probe = next(c for c in summary.channels.values() if c.topic == keys.twin("vb", "probe"))
+    assert probe.schema_id == 0, "a key outside the protocol has no schema"
+    assert summary.statistics.message_count == 3
+    assert out.read_bytes().endswith(MAGIC)
+
+
+@pytest.mark.slow
+def test_kill_9_loses_at_most_the_last_chunk_and_salvage_recovers_the_rest(
+    tmp_path: Path, cohesive: Callable[..., Outcome]
+) -> None:
+    out = tmp_path / "killed.mcap"
+    endpoint = free_endpoint()
+    first, last = 5000, 200  # 5000 × ~130 B spans several 256 KiB chunks; 200 fit in one
+    key = keys.robot_state("k9", "r1")
+    with router(endpoint) as session, recorder(endpoint, out, "k9") as child:
+        publisher = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+        wait_subscribed(publisher)
+        for seq in range(first):
+            publisher.put(numbered(seq))
+        # Closed chunks reach the disk without the recorder finishing: all of the first batch.
+        wait_for(lambda: len(recorded_so_far(out)) == first, "the first batch on disk")
+        for seq in range(first, first + last):
+            publisher.put(numbered(seq))
+        child.process.kill()
+        child.process.wait(TIMEOUT)
+        publisher.undeclare()  # type: ignore[no-untyped-call]
+    assert not out.read_bytes().endswith(MAGIC), "the killed recorder did not finish its file"
+
+    outcome = cohesive("record", "--salvage", str(out))
+    assert outcome.code == 0, outcome.err
+    salvaged = tmp_path / "killed.salvaged.mcap"
+    summary, messages, info = read_indexed(salvaged)
+    recovered = len(messages)
+    assert outcome.out.startswith(f"recovered {recovered} messages on 1 channels from {out}")
+    assert first <= recovered <= first + last
+    assert [m.data for _, _, m in messages] == [numbered(seq) for seq in range(recovered)]
+    assert summary.statistics.message_count == recovered
+    assert [c.topic for c in summary.channels.values()] == [key]
+    assert info["cohesive"]["fleet"] == "k9"
+
+
+def test_salvage_keeps_every_chunk_whole_before_the_cut(tmp_path: Path) -> None:
+    whole = tmp_path / "whole.mcap"
+    count, size = 3000, 300
+    with whole.open("xb") as output:
+        recording = Recording(output, {"test": {"note": "cut"}})
+        for seq in range(count):
+            recording.write(keys.robot_state("t", f"r{seq % 3}"), numbered(seq, size), seq + 1, 7)
+        recording.finish()
+    summary, _, _ = read_indexed(whole)
+    chunks = summary.chunk_indexes
+    assert len(chunks) >= 3
+    assert all(c.uncompressed_size <= CHUNK_SIZE + size + 100 for c in chunks)
+    data = whole.read_bytes()
+    cuts = {len(data)}
+    for chunk in chunks:
+        start, end = chunk.chunk_start_offset, chunk.chunk_start_offset + chunk.chunk_length
+        cuts |= {start, start + 1, (start + end) // 2, end - 1, end}
+    for cut in sorted(cuts):
+        part = tmp_path / f"cut-{cut}.mcap"
+        part.write_bytes(data[:cut])
+        result = salvage(part, tmp_path / f"cut-{cut}.out.mcap")
+        kept = sum(
+            c.message_end_time - c.message_start_time + 1
+            for c in chunks
+            if c.chunk_start_offset + c.chunk_length <= cut
+        )
+        assert result.messages == kept, cut
+        assert result.complete == (cut == len(data))
+        _, messages, info = read_indexed(tmp_path / f"cut-{cut}.out.mcap")
+        assert [m.log_time for _, _, m in messages] == list(range(1, kept + 1))
+        assert [m.data for _, _, m in messages] == [numbered(s, size) for s in range(kept)]
+        assert all(m.publish_time == 7 for _, _, m in messages)
+        assert info["test"] == {"note": "cut"}
+
+
+# --- mistakes ---------------------------------------------------------------------------
+
+
+def _one_line_error(outcome: Outcome, text: str) -> None:
+    assert outcome.code == 2
+    assert outcome.out == ""
+    lines = outcome.err.strip().splitlines()
+    assert len(lines) == 1, outcome.err
+    assert lines[0].startswith("cohesive record: error: ")
+    assert text in lines[0]
+    assert "Traceback" not in outcome.err
+
+
+def test_salvage_of_a_file_that_is_not_mcap_is_one_line_exit_2(
+    tmp_path: Path, cohesive: Callable[..., Outcome]
+) -> None:
+    text = tmp_path / "notes.mcap"
+    text.write_text("not a recording\n", encoding="utf-8")
+    _one_line_error(cohesive("record", "--salvage", str(text)), "is not an MCAP file")
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    _one_line_error(cohesive("record", "--salvage", str(empty)), "is not an MCAP file")
+    missing = tmp_path / "missing.mcap"
+    _one_line_error(cohesive("record", "--salvage", str(missing)), "cannot read")
+    assert not (tmp_path / "notes.salvaged.mcap").exists()
+
+
+def test_salvage_never_overwrites(tmp_path: Path, cohesive: Callable[..., Outcome]) -> None:
+    source = tmp_path / "a.mcap"
+    with source.open("xb") as output:
+        Recording(output, {}).finish()
+    taken = tmp_path / "taken.mcap"
+    taken.write_bytes(b"keep")
+    _one_line_error(cohesive("record", "--salvage", str(source), "--out", str(taken)), "exists")
+    assert taken.read_bytes() == b"keep"
+    _one_line_error(cohesive("record", "--salvage", str(source), "--out", str(source)), "--out")
+
+
+def test_record_without_a_router_is_one_line_exit_2(
+    tmp_path: Path, cohesive: Callable[..., Outcome]
+) -> None:
+    out = tmp_path / "none.mcap"
+    outcome = cohesive("record", "--connect", free_endpoint(), "--out", str(out))
+    _one_line_error(outcome, "--connect")
+    assert not out.exists()

@@ -1,0 +1,115 @@
+"""The recorder: every sample of a fleet, from Zenoh into a Recording. It only subscribes.
+
+Threading: the Zenoh callback stamps the receipt time and queues the sample, nothing more, so
+delivery is never held up by the disk (a slow callback delays every key; see the Zenoh notes).
+The queue is unbounded: nothing is dropped, and memory grows while the disk lags. One writer
+thread owns the Recording; it closes a chunk at least every ``CHUNK_SECONDS`` and hands each
+batch to the operating system, so a recorder killed outright loses at most its last chunk.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from collections.abc import Callable
+
+import zenoh
+
+from cohesive.protocols import keys
+from cohesive.viewer.recording import Recording
+
+CHUNK_SECONDS = 1.0
+"""Longest time a message waits in an open chunk [s]: what a kill -9 can lose at low rates."""
+
+
+class Recorder:
+    """Writes every sample on ``cohesive/<fleet>/**`` to ``recording`` between start and stop.
+
+    log time = receipt [ns, time.time_ns]; publish time = the sample's Zenoh timestamp (routers
+    stamp what they route) or, without one, the log time. ``on_failure`` is called from the
+    writer thread if writing fails; ``stop`` then raises that error.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        fleet: str,
+        recording: Recording,
+        on_failure: Callable[[], None] = lambda: None,
+    ) -> None:
+        self.session = session
+        self.key = keys.whole_fleet(fleet)
+        self.recording = recording
+        self.received = 0
+        """Samples Zenoh delivered (counted by the writer thread as it takes them)."""
+        self.written = 0
+        """Samples written to the recording."""
+        self._on_failure = on_failure
+        self._inbox: queue.SimpleQueue[tuple[int, zenoh.Sample] | None] = queue.SimpleQueue()
+        """(receipt time [ns], sample) pairs; None marks the end."""
+        self._subscriber: zenoh.Subscriber[None] | None = None
+        self._error: Exception | None = None
+        self._thread = threading.Thread(target=self._write_all, name="recorder", daemon=True)
+
+    def start(self) -> None:
+        """Start the writer thread and subscribe."""
+        self._thread.start()
+        inbox = self._inbox
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            inbox.put((time.time_ns(), sample))
+
+        self._subscriber = self.session.declare_subscriber(self.key, on_sample)
+
+    @property
+    def backlog(self) -> int:
+        """Samples received and not yet written."""
+        return self._inbox.qsize()
+
+    def stop(self) -> None:
+        """Unsubscribe, write everything queued, and raise the writer's error if it had one."""
+        if self._subscriber is not None:
+            self._subscriber.undeclare()  # type: ignore[no-untyped-call]
+            self._subscriber = None
+        self._inbox.put(None)  # the end mark: the writer stops there
+        self._thread.join()
+        if self._error is not None:
+            self.received += self._inbox.qsize() - 1  # what a failed writer left, less the mark
+            raise self._error
+
+    def _write_all(self) -> None:
+        try:
+            self._write_until_stop()
+        except Exception as exc:  # handed to the thread that calls stop()
+            self._error = exc
+            self._on_failure()
+
+    def _write_until_stop(self) -> None:
+        close_at = time.monotonic() + CHUNK_SECONDS
+        while self._write_batch(max(close_at - time.monotonic(), 0.0)):
+            if time.monotonic() >= close_at:
+                self.recording.close_chunk()
+                close_at = time.monotonic() + CHUNK_SECONDS
+            else:
+                self.recording.sync()
+
+    def _write_batch(self, timeout: float) -> bool:
+        """Write what is queued, waiting up to ``timeout`` s for the first; False at the end."""
+        inbox = self._inbox
+        try:
+            item = inbox.get(timeout=timeout)
+            while item is not None:
+                self._write(*item)
+                item = inbox.get_nowait()
+        except queue.Empty:
+            return True
+        return False
+
+    def _write(self, log_time: int, sample: zenoh.Sample) -> None:
+        self.received += 1
+        stamp = sample.timestamp
+        publish_time = log_time if stamp is None else stamp.get_time_as_ntp64().as_nanos()
+        key, payload = str(sample.key_expr), sample.payload.to_bytes()
+        self.recording.write(key, payload, log_time, publish_time)
+        self.written += 1

@@ -1,0 +1,111 @@
+"""An MCAP file of a fleet's messages: one channel per key, payloads verbatim.
+
+Each channel carries msgpack payloads exactly as they crossed the network; its schema is the
+JSON Schema of the key's message struct (``keys.message_type``), or none for a key that is not
+in the protocol. Chunks are zstd-compressed and hold at most ``CHUNK_SIZE`` bytes before
+compression. Nothing here touches the network. Not thread-safe: one thread writes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from importlib import metadata
+from typing import IO
+
+import msgspec
+from mcap.writer import CompressionType, Writer
+
+from cohesive.protocols import keys
+from cohesive.protocols.messages import Message
+
+CHUNK_SIZE = 256 * 1024
+"""Largest chunk before compression [bytes]; a killed recorder loses at most one chunk."""
+MESSAGE_ENCODING = "msgpack"
+SCHEMA_ENCODING = "jsonschema"
+PACKAGES = ("cohesive-viewer", "cohesive-protocols", "mcap")
+"""Packages whose installed versions go into a recording's metadata."""
+
+
+def schema_of(kind: type[Message]) -> bytes:
+    """The JSON Schema (draft 2020-12) of a message struct, as UTF-8 JSON."""
+    return msgspec.json.encode(msgspec.json.schema(kind))
+
+
+def schema_name(kind: type[Message]) -> str:
+    """The name a recording gives the schema of ``kind``, e.g. cohesive.protocols.messages.Tick."""
+    return f"{kind.__module__}.{kind.__qualname__}"
+
+
+def versions() -> dict[str, str]:
+    """Installed version of each of ``PACKAGES`` ("unknown" when not installed)."""
+    found = {}
+    for name in PACKAGES:
+        try:
+            found[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            found[name] = "unknown"
+    return found
+
+
+def new_writer(stream: IO[bytes], profile: str = "", library: str = "") -> Writer:
+    """An MCAP writer with this project's chunking and compression, started on ``stream``."""
+    writer = Writer(stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
+    writer.start(profile=profile, library=library or f"cohesive-viewer {versions()[PACKAGES[0]]}")
+    return writer
+
+
+class Recording:
+    """Messages written to ``stream`` as MCAP, with ``info`` as metadata records (name → pairs).
+
+    ``write`` takes the key, the payload and two times [ns since the Unix epoch]: log time (when
+    the recorder received it) and publish time (the sender's, when known).
+    """
+
+    def __init__(self, stream: IO[bytes], info: Mapping[str, Mapping[str, str]]) -> None:
+        self._stream = stream
+        self._writer = new_writer(stream)
+        for name, pairs in info.items():
+            self._writer.add_metadata(name, dict(pairs))
+        self.sync()  # a file cut off from here on is still MCAP, salvageable
+        self._channels: dict[str, int] = {}
+        self._schemas: dict[type[Message], int] = {}
+        self.messages = 0
+
+    @property
+    def channels(self) -> int:
+        """Channels so far (one per key seen)."""
+        return len(self._channels)
+
+    def write(self, key: str, payload: bytes, log_time: int, publish_time: int) -> None:
+        """Add one message on ``key``'s channel, creating the channel on first sight."""
+        channel = self._channels.get(key)
+        if channel is None:
+            channel = self._add_channel(key)
+        self._writer.add_message(channel, log_time, payload, publish_time)
+        self.messages += 1
+
+    def _add_channel(self, key: str) -> int:
+        kind = keys.message_type(key)
+        schema = 0  # MCAP's "no schema"
+        if kind is not None:
+            schema = self._schemas.get(kind, 0)
+            if not schema:
+                schema = self._writer.register_schema(
+                    schema_name(kind), SCHEMA_ENCODING, schema_of(kind)
+                )
+                self._schemas[kind] = schema
+        channel = self._writer.register_channel(key, MESSAGE_ENCODING, schema)
+        self._channels[key] = channel
+        return channel
+
+    def sync(self) -> None:
+        """Hand every closed chunk to the operating system (not fsync)."""
+        self._stream.flush()
+
+    def close_chunk(self) -> None:
+        """Close the chunk in progress (if it holds messages) and hand it to the system."""
+        self._writer.flush()  # type: ignore[no-untyped-call]
+
+    def finish(self) -> None:
+        """Write the last chunk, the summary and the footer; the stream stays open."""
+        self._writer.finish()  # type: ignore[no-untyped-call]
