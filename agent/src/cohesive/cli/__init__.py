@@ -29,6 +29,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "emulate": ("cohesive.twin.commands.emulate", "emulate robots' hardware on serial ports"),
     "calibrate": ("cohesive.twin.commands.calibrate", "measure the stiffnesses (paper IV-A)"),
     "trials": ("cohesive.twin.commands.trials", "repeat emulated trials of both laws (mean ± std)"),
+    "record": ("cohesive.viewer.commands.record", "record a fleet's messages to MCAP (or salvage)"),
 }
 """Subcommand name → (module with add_arguments/run, one-line summary)."""
 
@@ -50,7 +51,7 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, ModuleType]]:
             module = importlib.import_module(module_name)
         except ModuleNotFoundError as exc:
             if exc.name and module_name.startswith(exc.name):
-                continue  # that package is not installed here (a robot has no twin)
+                continue  # that package is not installed here (a robot has no twin or viewer)
             raise
         modules[name] = module
         sub = subparsers.add_parser(
