@@ -454,3 +454,32 @@ def test_record_without_a_router_is_one_line_exit_2(
     outcome = cohesive("record", "--connect", free_endpoint(), "--out", str(out))
     _one_line_error(outcome, "--connect")
     assert not out.exists()
+
+
+def test_gaps_in_the_publishers_counts_are_reported_and_kept_in_the_file(
+    tmp_path: Path,
+) -> None:
+    from cohesive.protocols.sequence import CountingPublisher, GapCounter
+
+    out = tmp_path / "gaps.mcap"
+    endpoint = free_endpoint()
+    key = keys.robot_state("gp", "r1")
+    with router(endpoint) as session, recorder(endpoint, out, "gp") as child:
+        raw = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+        wait_subscribed(raw)
+        publisher = CountingPublisher(raw)
+        for number in range(60):
+            if number in (20, 40):
+                publisher.sent += 3  # three messages the network "lost"
+            publisher.put(numbered(number))
+        wait_for(lambda: len(recorded_so_far(out)) == 60, "the messages on disk")
+        code, lines = child.stop(signal.SIGINT)
+        publisher.undeclare()
+    assert code == 0, lines
+    assert lines[0].endswith("; 6 messages lost in transit on 1 keys")
+    _, _, info = read_indexed(out)
+    assert info["gaps"] == {key: "6"}
+    counter = GapCounter()  # a restarted publisher counts from 0 again: not a loss
+    for number in (5, 6, 7, 0, 1, 4):
+        counter.observe(key, number)
+    assert counter.lost == {key: 2}

@@ -15,6 +15,7 @@ import zenoh
 
 from cohesive.protocols import keys
 from cohesive.protocols.messages import CommandReply, Health, RobotState, encode
+from cohesive.protocols.sequence import declare_counting_publisher
 
 InboxKind = Literal["tick", "command"]
 
@@ -53,11 +54,11 @@ class ZenohTransport:
     def __init__(self, session: zenoh.Session, fleet: str, robot_id: str, lockstep: bool) -> None:
         self.inbox: queue.SimpleQueue[Inbound] = queue.SimpleQueue()
         drop = zenoh.CongestionControl.DROP
-        self._state = session.declare_publisher(
-            keys.robot_state(fleet, robot_id), congestion_control=drop
+        self._state = declare_counting_publisher(
+            session, keys.robot_state(fleet, robot_id), congestion_control=drop
         )
-        self._health = session.declare_publisher(
-            keys.robot_health(fleet, robot_id), congestion_control=drop
+        self._health = declare_counting_publisher(
+            session, keys.robot_health(fleet, robot_id), congestion_control=drop
         )
         self._command_key = keys.robot_command(fleet, robot_id)
         self._commands = session.declare_queryable(self._command_key, self._on_query)
@@ -93,7 +94,7 @@ class ZenohTransport:
         """Undeclare everything, token last, so the twin sees the robot go."""
         for entity in (self._ticks, self._commands, self._state, self._health, self._token):
             if entity is not None:
-                entity.undeclare()  # type: ignore[no-untyped-call]
+                entity.undeclare()
 
     def __enter__(self) -> ZenohTransport:
         return self

@@ -43,6 +43,8 @@ M = TypeVar("M", bound=Message)
 
 EMULATOR_READY = "ready"
 """The line ``cohesive emulate`` prints once its ports are up."""
+RECORDER_READY = "cohesive record: recording"
+"""How ``cohesive record`` starts the line it prints once subscribed."""
 STARTUP_TIMEOUT = 30.0
 """Seconds for every child to come up (16 agents importing numpy on 2 cores take a while)."""
 GRACE = 5.0
@@ -93,6 +95,8 @@ class Plan:
     """The emulator's noise seed."""
     rig: str | None = None
     """The emulator's rig file."""
+    record: str | None = None
+    """An MCAP file to record the whole trial into."""
 
     @property
     def hardware(self) -> list[str]:
@@ -161,6 +165,7 @@ class Launcher:
         self._logs = tempfile.TemporaryDirectory(prefix="cohesive-up-")
         self._session: zenoh.Session | None = None
         self._entities: list[Any] = []
+        self._recorder_summary = ""
 
     # --- network observation ------------------------------------------------------------
 
@@ -231,8 +236,8 @@ class Launcher:
         problem = ""
         for child in self.children:
             code = child.process.poll()
-            if code is not None and child.name == "emulator":
-                problem = f"the hardware emulator exited (code {code}): {child.tail()}"
+            if code is not None and child.name in ("emulator", "recorder"):
+                problem = f"the {child.name} exited (code {code}): {child.tail()}"
                 break
             if code is not None and child.name != "twin":
                 problem = f"robot {child.name}: its agent process exited (code {code})"
@@ -315,6 +320,8 @@ class Launcher:
         dt = plan.scenario.dt
         steps = max(1, round(plan.duration / dt))
         realtime = plan.clock == "realtime"
+        if plan.record:
+            self._start_recorder(logs, plan.record)
         ports = dict(plan.serial)
         if plan.emulate:
             ports.update(self._start_emulator(logs))
@@ -380,18 +387,37 @@ class Launcher:
         argv += ["--robots", ",".join(plan.emulate), "--links", str(links)]
         argv += [] if plan.seed is None else ["--seed", str(plan.seed)]
         argv += [] if plan.rig is None else ["--rig", plan.rig]
-        emulator = Child("emulator", argv, logs)
-        self.children.append(emulator)
         self.progress(f"starting the emulator for {', '.join(plan.emulate)}")
-        deadline = time.monotonic() + STARTUP_TIMEOUT
-        while EMULATOR_READY not in emulator.log.read_text(errors="replace").split("\n"):
-            code = emulator.process.poll()
-            if code is not None:
-                raise LaunchError(f"the hardware emulator exited (code {code}): {emulator.tail()}")
-            if time.monotonic() > deadline:
-                raise LaunchError(f"timed out after {STARTUP_TIMEOUT:g} s waiting for the emulator")
-            time.sleep(0.05)
+        self._start_until("emulator", argv, logs, EMULATOR_READY)
         return {robot_id: str(links / robot_id) for robot_id in plan.emulate}
+
+    def _start_recorder(self, logs: Path, path: str) -> None:
+        """Start ``cohesive record`` into ``path``; returns once it is subscribed."""
+        argv = [sys.executable, "-m", "cohesive.cli", "record", "--out", path]
+        argv += ["--scenario", self.plan.scenario_path]
+        argv += ["--connect", self.endpoint, "--fleet", self.fleet]
+        self.progress(f"starting the recorder ({path})")
+        self._start_until("recorder", argv, logs, RECORDER_READY)
+
+    def _start_until(self, name: str, argv: list[str], logs: Path, ready: str) -> Child:
+        """Start a helper process and wait until its log has a line starting with ``ready``."""
+        child = Child(name, argv, logs)
+        self.children.append(child)
+        deadline = time.monotonic() + STARTUP_TIMEOUT
+        while not any(
+            line.startswith(ready) for line in child.log.read_text(errors="replace").split("\n")
+        ):
+            code = child.process.poll()
+            if code is not None:
+                raise LaunchError(f"the {name} exited (code {code}): {child.tail()}")
+            if time.monotonic() > deadline:
+                raise LaunchError(f"timed out after {STARTUP_TIMEOUT:g} s waiting for the {name}")
+            time.sleep(0.05)  # polling the child's log, bounded by STARTUP_TIMEOUT
+        return child
+
+    def recorder_summary(self) -> str:
+        """What the recorder said when it finished ("" without a recorder); after ``close``."""
+        return self._recorder_summary
 
     def _snapshots_from(self, step: int) -> Callable[[], str | None]:
         def seen() -> str | None:
@@ -437,6 +463,8 @@ class Launcher:
                 operator.send(self._session, self.fleet, Command(kind="stop"))
         for child in reversed(self.children):
             child.end()
+            if child.name == "recorder":
+                self._recorder_summary = child.tail(1)
         for entity in self._entities:
             entity.undeclare()
         if self._session is not None:

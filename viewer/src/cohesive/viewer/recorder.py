@@ -17,6 +17,7 @@ from collections.abc import Callable
 import zenoh
 
 from cohesive.protocols import keys
+from cohesive.protocols.sequence import GapCounter, sequence_number
 from cohesive.viewer.recording import Recording
 
 CHUNK_SECONDS = 1.0
@@ -27,8 +28,10 @@ class Recorder:
     """Writes every sample on ``cohesive/<fleet>/**`` to ``recording`` between start and stop.
 
     log time = receipt [ns, time.time_ns]; publish time = the sample's Zenoh timestamp (routers
-    stamp what they route) or, without one, the log time. ``on_failure`` is called from the
-    writer thread if writing fails; ``stop`` then raises that error.
+    stamp what they route) or, without one, the log time. Publishers number their samples
+    (``cohesive.protocols.sequence``); numbers never received are counted in ``gaps`` and
+    written to the recording's "gaps" metadata (key → count) when it stops. ``on_failure`` is
+    called from the writer thread if writing fails; ``stop`` then raises that error.
     """
 
     def __init__(
@@ -45,6 +48,8 @@ class Recorder:
         """Samples Zenoh delivered (counted by the writer thread as it takes them)."""
         self.written = 0
         """Samples written to the recording."""
+        self.gaps = GapCounter()
+        """Messages the publishers numbered and the recorder never received, per key."""
         self._on_failure = on_failure
         self._inbox: queue.SimpleQueue[tuple[int, zenoh.Sample] | None] = queue.SimpleQueue()
         """(receipt time [ns], sample) pairs; None marks the end."""
@@ -77,6 +82,7 @@ class Recorder:
         if self._error is not None:
             self.received += self._inbox.qsize() - 1  # what a failed writer left, less the mark
             raise self._error
+        self.recording.add_metadata("gaps", {k: str(n) for k, n in self.gaps.lost.items()})
 
     def _write_all(self) -> None:
         try:
@@ -111,5 +117,6 @@ class Recorder:
         stamp = sample.timestamp
         publish_time = log_time if stamp is None else stamp.get_time_as_ntp64().as_nanos()
         key, payload = str(sample.key_expr), sample.payload.to_bytes()
+        self.gaps.observe(key, sequence_number(sample))
         self.recording.write(key, payload, log_time, publish_time)
         self.written += 1

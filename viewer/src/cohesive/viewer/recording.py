@@ -98,6 +98,10 @@ class Recording:
         self._channels[key] = channel
         return channel
 
+    def add_metadata(self, name: str, pairs: Mapping[str, str]) -> None:
+        """Add a metadata record (name → string pairs)."""
+        self._writer.add_metadata(name, dict(pairs))
+
     def sync(self) -> None:
         """Hand every closed chunk to the operating system (not fsync)."""
         self._stream.flush()

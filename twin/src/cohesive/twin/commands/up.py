@@ -10,6 +10,7 @@ springs to each other are physical; springs to the other robots are emulated by 
 
 examples:
   cohesive up scenarios/paper.toml --clock lockstep --json
+  cohesive up scenarios/paper.toml --clock lockstep --record trial.mcap
   cohesive up scenarios/paper.toml --agents r1,r2 --clock realtime --duration 20
   cohesive up scenarios/paper.toml --emulate all --duration 20
   cohesive up scenarios/paper.toml --emulate r1,r2 --agents none
@@ -39,6 +40,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--law", choices=["baseline", "dsr"], help="default: the scenario's")
     parser.add_argument("--duration", type=positive, metavar="S", help="default: the file's")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument(
+        "--record", metavar="FILE.mcap", help="record every message of the trial (cohesive record)"
+    )
     add_hardware_arguments(parser)
     add_network_arguments(parser)
 
@@ -128,6 +132,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         emulate=emulate,
         seed=args.seed,
         rig=args.rig,
+        record=args.record,
     )
     tty = sys.stderr.isatty()
     progress = status_line(tty)
@@ -142,6 +147,8 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         return 1
     finally:
         launcher.close()
+        if launcher.recorder_summary():
+            print(launcher.recorder_summary(), file=sys.stderr)
     if tty:
         print(file=sys.stderr)
     observed = launcher.observed

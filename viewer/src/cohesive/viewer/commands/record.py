@@ -6,6 +6,8 @@ The recorder only subscribes (cohesive/<fleet>/**), as a client of the trial's r
 key's message struct; payloads verbatim (msgpack); log time = receipt, publish time = the Zenoh
 timestamp. zstd chunks of at most 256 KiB, closed at least once a second: a recorder killed
 outright loses at most its last chunk, and --salvage recovers the rest into an indexed file.
+Publishers number what they send; the recorder reports any gap in those numbers when it ends,
+and writes them into the file's "gaps" metadata.
 
 examples:
   cohesive record --out trial.mcap --scenario scenarios/paper.toml
@@ -104,10 +106,16 @@ def _record(args: argparse.Namespace) -> int:
         finally:
             session.close()  # type: ignore[no-untyped-call]
     lost = recorder.received - recorder.written
+    gaps = recorder.gaps
     print(
         f"cohesive record: {recorder.written} messages on {recording.channels} channels, "
         f"{path.stat().st_size:,} bytes in {time.monotonic() - started:.1f} s → {path}"
-        + (f" ({lost} received but not written)" if lost else ""),
+        + (f" ({lost} received but not written)" if lost else "")
+        + (
+            f"; {gaps.total} messages lost in transit on {len(gaps.lost)} keys"
+            if gaps.total
+            else "; no gaps in the publishers' counts"
+        ),
         file=sys.stderr,
     )
     return 0
