@@ -14,10 +14,14 @@ import threading
 import time
 from collections.abc import Callable
 
+import numpy as np
 import zenoh
 
 from cohesive.protocols import keys
+from cohesive.protocols.messages import MessageError, Snapshot, decode
+from cohesive.protocols.scenario import Scenario
 from cohesive.protocols.sequence import GapCounter, sequence_number
+from cohesive.viewer import foxglove_scene
 from cohesive.viewer.recording import Recording
 
 CHUNK_SECONDS = 1.0
@@ -30,8 +34,10 @@ class Recorder:
     log time = receipt [ns, time.time_ns]; publish time = the sample's Zenoh timestamp (routers
     stamp what they route) or, without one, the log time. Publishers number their samples
     (``cohesive.protocols.sequence``); numbers never received are counted in ``gaps`` and
-    written to the recording's "gaps" metadata (key → count) when it stops. ``on_failure`` is
-    called from the writer thread if writing fails; ``stop`` then raises that error.
+    written to the recording's "gaps" metadata (key → count) when it stops. With ``scenario``,
+    snapshots also become a ``foxglove.SceneUpdate`` channel at about 10 Hz (Foxglove's 3D
+    panel). ``on_failure`` is called from the writer thread if writing fails; ``stop`` then
+    raises that error.
     """
 
     def __init__(
@@ -40,9 +46,15 @@ class Recorder:
         fleet: str,
         recording: Recording,
         on_failure: Callable[[], None] = lambda: None,
+        scenario: Scenario | None = None,
     ) -> None:
         self.session = session
         self.key = keys.whole_fleet(fleet)
+        self._snapshot_key = keys.twin(fleet, "snapshot")
+        self._scenario = scenario
+        self._scene_channel: int | None = None
+        self._next_scene = -float("inf")
+        """Trial time [s] from which the next snapshot becomes a scene."""
         self.recording = recording
         self.received = 0
         """Samples Zenoh delivered (counted by the writer thread as it takes them)."""
@@ -120,3 +132,28 @@ class Recorder:
         self.gaps.observe(key, sequence_number(sample))
         self.recording.write(key, payload, log_time, publish_time)
         self.written += 1
+        if self._scenario is not None and key == self._snapshot_key:
+            self._write_scene(self._scenario, payload, log_time, publish_time)
+
+    def _write_scene(
+        self, scenario: Scenario, payload: bytes, log_time: int, publish_time: int
+    ) -> None:
+        """Every PERIOD of trial time, the snapshot as a Foxglove scene (malformed: skipped;
+        the snapshot itself is recorded whatever it holds)."""
+        try:
+            snapshot = decode(payload, Snapshot)
+        except MessageError:
+            return
+        n = len(scenario.robots)
+        if snapshot.time + 1e-9 < self._next_scene or len(snapshot.positions) != 24 * n:
+            return
+        self._next_scene = max(self._next_scene + foxglove_scene.PERIOD, snapshot.time)
+        if self._scene_channel is None:
+            self._scene_channel = self.recording.add_json_channel(
+                foxglove_scene.TOPIC, foxglove_scene.SCHEMA_NAME, foxglove_scene.schema()
+            )
+        positions = np.frombuffer(snapshot.positions, dtype="<f8").reshape(n, 3)
+        scene = foxglove_scene.scene_update(
+            scenario, positions, np.array(snapshot.source), publish_time
+        )
+        self.recording.write_to(self._scene_channel, scene, log_time, publish_time)

@@ -84,6 +84,17 @@ class Recording:
         self._writer.add_message(channel, log_time, payload, publish_time)
         self.messages += 1
 
+    def add_json_channel(self, topic: str, schema_name: str, schema: bytes) -> int:
+        """A channel of JSON messages with a JSON Schema (a derived view, such as Foxglove's
+        scene); returns its id for ``write_to``."""
+        schema_id = self._writer.register_schema(schema_name, SCHEMA_ENCODING, schema)
+        return self._writer.register_channel(topic, "json", schema_id)
+
+    def write_to(self, channel: int, payload: bytes, log_time: int, publish_time: int) -> None:
+        """Add one message to a channel made by ``add_json_channel``."""
+        self._writer.add_message(channel, log_time, payload, publish_time)
+        self.messages += 1
+
     def _add_channel(self, key: str) -> int:
         kind = keys.message_type(key)
         schema = 0  # MCAP's "no schema"

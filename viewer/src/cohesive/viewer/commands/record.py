@@ -7,7 +7,8 @@ key's message struct; payloads verbatim (msgpack); log time = receipt, publish t
 timestamp. zstd chunks of at most 256 KiB, closed at least once a second: a recorder killed
 outright loses at most its last chunk, and --salvage recovers the rest into an indexed file.
 Publishers number what they send; the recorder reports any gap in those numbers when it ends,
-and writes them into the file's "gaps" metadata.
+and writes them into the file's "gaps" metadata. With --scenario it adds a foxglove.SceneUpdate
+channel (/foxglove/scene, about 10 Hz): the file opens in Foxglove's 3D panel.
 
 examples:
   cohesive record --out trial.mcap --scenario scenarios/paper.toml
@@ -70,12 +71,14 @@ def _record(args: argparse.Namespace) -> int:
 
     from cohesive.agent.process import interrupt_on_sigterm, stop_on_signals
     from cohesive.protocols.errors import UserError
+    from cohesive.protocols.scenario import load_scenario
     from cohesive.protocols.session import network_options, open_session
     from cohesive.viewer.recorder import Recorder
     from cohesive.viewer.recording import Recording
 
     options = network_options(args)
     info = _info(options.fleet, args.scenario)
+    scenario = load_scenario(args.scenario) if args.scenario else None
     path = Path(args.out or f"{options.fleet}-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
     done = threading.Event()
     with interrupt_on_sigterm():  # until the wait below, SIGTERM still finishes the file
@@ -83,7 +86,9 @@ def _record(args: argparse.Namespace) -> int:
         try:
             with _create(path) as output:
                 recording = Recording(output, info)
-                recorder = Recorder(session, options.fleet, recording, on_failure=done.set)
+                recorder = Recorder(
+                    session, options.fleet, recording, on_failure=done.set, scenario=scenario
+                )
                 started = time.monotonic()
                 try:
                     recorder.start()
