@@ -38,6 +38,10 @@ Array = npt.NDArray[np.float64]
 STALE_READINGS = 2
 """Consecutive missing force readings that trigger a safe stop; a single one is bridged by
 holding the last sample (network readings have rare latency outliers)."""
+PAUSE_UPDATES = 5
+"""A fault over in this many updates was a pause: every robot that stalled with this one
+stopped too, so the law resumes with its history, as if time had stood still. After a longer
+fault it starts afresh, as from rest."""
 HEALTH_PERIOD = 1.0
 """Seconds between health reports."""
 MIN_REMAINING = 0.25
@@ -88,6 +92,7 @@ class AgentLoop:
         self.dropped: Counter[str] = Counter() if dropped is None else dropped
         """Malformed messages dropped, per key kind; shared with the driver's sensing."""
         self._misses = 0
+        self._fault_updates = 0
         self._last_force: Array | None = None
         self._velocity = np.zeros(3)
         self._hold_after = 0.0
@@ -173,10 +178,12 @@ class AgentLoop:
         origin = reading.position
         force = reading.force
         if reading.fault:
-            if self.fault != reading.fault:
-                self.fault = reading.fault
+            if not self.fault:
                 self.driver.stop()
                 self._hold()
+                self._fault_updates = 0
+            self.fault = reading.fault
+            self._fault_updates += 1
             self._publish(step, reading, np.zeros(3), origin)
             return
         if force is None:
@@ -184,7 +191,9 @@ class AgentLoop:
             if self._misses >= STALE_READINGS and not self.fault:
                 self.fault = "stale force reading"
                 self._hold()
+                self._fault_updates = 0
             if self.fault or self._last_force is None:
+                self._fault_updates += 1
                 self._publish(step, reading, np.zeros(3), origin)
                 return
             force = self._last_force  # one missed reading: hold the last sample
@@ -195,7 +204,8 @@ class AgentLoop:
                 self._ages.append(reading.age)
         if self.fault:
             self.fault = ""
-            self.controller.reset()
+            if self._fault_updates > PAUSE_UPDATES:
+                self.controller.reset()
         if not self.running:
             self._hold()
             self._publish(step, reading, force, origin)
