@@ -14,9 +14,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from typing import TYPE_CHECKING, Any, TextIO
+from typing import TYPE_CHECKING, TextIO
 
 from cohesive.twin.commands.flags import positive
+from cohesive.twin.table import text_table
 
 if TYPE_CHECKING:
     from cohesive.protocols.scenario import Law, Scenario
@@ -52,6 +53,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     from cohesive.agent.trajectory import filtered_step
     from cohesive.twin.law_check import load_network
     from cohesive.twin.simulate import simulate
+    from cohesive.twin.table import comparison
 
     scenario, network = load_network(args.scenario)
     origin = file_origins(args.scenario)
@@ -85,7 +87,8 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         if show_progress:
             print(file=sys.stderr)
     if args.json:
-        payload = _comparison(results) if args.compare else results[0].summary()
+        summaries = [r.summary() for r in results]
+        payload = comparison(*summaries) if args.compare else summaries[0]
         json.dump(payload, out)
         out.write("\n")
     else:
@@ -100,31 +103,11 @@ def _progress_printer(kind: str) -> Progress:
     return show
 
 
-def _reduction(before: float, after: float) -> float | None:
-    return 1.0 - after / before if before > 0.0 else None
-
-
-def _comparison(results: list[SimResult]) -> dict[str, Any]:
-    baseline, dsr = results
-    return {
-        "baseline": baseline.summary(),
-        "dsr": dsr.summary(),
-        "reduction": {
-            "max_deformation": _reduction(baseline.max_deformation_m, dsr.max_deformation_m),
-            "max_force": _reduction(baseline.max_force_n, dsr.max_force_n),
-        },
-    }
-
-
 def _gains(law: Law) -> str:
     if law.kind == "baseline":
         return f"gamma = {law.gamma:g} m/N"
     delay = f", N = {law.delay_steps}" if law.delay_steps != 1 else ""
     return f"alpha = {law.alpha:g} 1/s, beta = {law.beta:g} m/N{delay}"
-
-
-def _seconds(value: float | None) -> str:
-    return "not settled" if value is None else f"{value:.2f}"
 
 
 def _report(scenario: Scenario, laws: list[Law], results: list[SimResult], duration: float) -> str:
@@ -135,23 +118,4 @@ def _report(scenario: Scenario, laws: list[Law], results: list[SimResult], durat
         *(f"  {LAW_NAMES[law.kind]}: {_gains(law)}" for law in laws),
         "",
     ]
-    header = f"{'':26}" + "".join(f"{LAW_NAMES[r.law].split(' (')[0]:>15}" for r in results)
-    rows = [
-        ("max deformation D̄ [m]", [f"{r.max_deformation_m:.6f}" for r in results]),
-        ("max force f̄ [N]", [f"{r.max_force_n:.6f}" for r in results]),
-        ("settling time (2 %) [s]", [_seconds(r.settling_time_s) for r in results]),
-        ("max speed [m/s]", [f"{r.max_speed_m_s:.5f}" for r in results]),
-    ]
-    if len(results) == 2:
-        header += f"{'reduction':>12}"
-        cut_d = _reduction(results[0].max_deformation_m, results[1].max_deformation_m)
-        cut_f = _reduction(results[0].max_force_n, results[1].max_force_n)
-        rows[0][1].append("—" if cut_d is None else f"{100 * cut_d:.1f} %")
-        rows[1][1].append("—" if cut_f is None else f"{100 * cut_f:.1f} %")
-    lines.append(header)
-    for label, cells in rows:
-        widths = [15] * len(results) + [12]
-        lines.append(
-            f"{label:26}" + "".join(f"{c:>{w}}" for c, w in zip(cells, widths, strict=False))
-        )
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n" + text_table([r.summary() for r in results])
