@@ -186,6 +186,31 @@ def _select(
 
 
 @dataclass(frozen=True)
+class GainSweep:
+    """Designs over a range of target settling times: the data of the paper's Fig. 2."""
+
+    settling_times: list[float]
+    """Targets T [s] that a design met, ascending."""
+    gains: list[Gains]
+    """The design for each of ``settling_times``."""
+
+
+def gain_sweep(network: Network, dt: float, chosen: float, points: int = 30) -> GainSweep:
+    """Designs for ``points`` targets from the fastest feasible T to 3× ``chosen`` [s]; targets
+    that no design meets are left out."""
+    fastest = fastest_baseline_settling_time(network.spectrum, dt)
+    times, designs = [], []
+    for target in np.linspace(max(1.02 * fastest, 0.3 * chosen), 3.0 * chosen, points):
+        try:
+            gains = select_gains(network, dt, float(target))
+        except DesignError:
+            continue
+        times.append(float(target))
+        designs.append(gains)
+    return GainSweep(times, designs)
+
+
+@dataclass(frozen=True)
 class Design:
     """A design with everything ``cohesive design`` reports."""
 
