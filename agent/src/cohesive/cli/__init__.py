@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "agent": ("cohesive.agent.commands.agent", "run one robot's agent (soft or hardware)"),
     "sim": ("cohesive.twin.commands.sim", "simulate a scenario offline (paper Table I)"),
     "design": ("cohesive.twin.commands.design", "choose gains and check stability (paper Fig. 2)"),
+    "paper": ("cohesive.twin.commands.paper", "regenerate the paper's simulation figures, Table I"),
     "twin": ("cohesive.twin.commands.twin", "run the digital twin: object model, virtual robots"),
     "up": ("cohesive.twin.commands.up", "run a whole trial: router, agents, twin, metrics"),
     "goal": ("cohesive.twin.commands.goal", "send the leaders a new goal (operator)"),
