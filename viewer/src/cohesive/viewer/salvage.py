@@ -72,18 +72,19 @@ def salvage(source: Path, target: Path) -> Salvaged:
 
 
 @contextmanager
-def intact_records(source: Path) -> Iterator[Reading]:
+def intact_records(source: Path, flag: str = "--salvage") -> Iterator[Reading]:
     """The whole records of ``source`` (a file that may still be growing), to iterate once.
 
-    UserError when it cannot be read or does not start as an MCAP file.
+    UserError, naming ``flag`` (the argument that gave the file), when it cannot be read or does
+    not start as an MCAP file.
     """
     try:
         handle = source.open("rb")
     except OSError as exc:
-        raise UserError(f"--salvage: cannot read {source}: {exc.strerror}") from None
+        raise UserError(f"{flag}: cannot read {source}: {exc.strerror}") from None
     with handle:
         if handle.read(len(MAGIC)) != MAGIC:
-            raise UserError(f"--salvage: {source} is not an MCAP file (no MCAP magic at its start)")
+            raise UserError(f"{flag}: {source} is not an MCAP file (no MCAP magic at its start)")
         length, size = _whole_records(handle)
         handle.seek(0)
         reading = Reading(StreamReader(_Prefix(handle, length), validate_crcs=True))
