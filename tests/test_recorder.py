@@ -7,13 +7,8 @@ from __future__ import annotations
 
 import contextlib
 import json
-import queue
 import signal
 import struct
-import subprocess
-import sys
-import threading
-import time
 from collections.abc import Callable, Iterator
 from importlib import metadata
 from pathlib import Path
@@ -38,86 +33,17 @@ from cohesive.protocols.messages import (
 )
 from cohesive.protocols.scenario import load_scenario
 from cohesive.protocols.session import NetworkOptions, open_session
-from cohesive.twin.launcher import Launcher, Plan
+from cohesive.twin.launcher import Plan
 from cohesive.viewer.recording import CHUNK_SIZE, Recording, schema_name, schema_of
 from cohesive.viewer.salvage import MAGIC, intact_records, salvage
 from tests.conftest import Outcome
+from tests.recording import TIMEOUT, record_trial, recorder, wait_for, wait_subscribed
 from tests.runtime import free_endpoint
 
 PAPER = "scenarios/paper.toml"
-TIMEOUT = 30.0
-"""Seconds any one wait may take before the test fails."""
 
 
 # --- helpers ----------------------------------------------------------------------------
-
-
-class RecorderProcess:
-    """``cohesive record`` as a child process; its stderr is read line by line on a thread."""
-
-    def __init__(self, endpoint: str, out: Path, fleet: str, *extra: str) -> None:
-        argv = [sys.executable, "-m", "cohesive.cli", "record", "--connect", endpoint]
-        self.process = subprocess.Popen(
-            [*argv, "--fleet", fleet, "--out", str(out), *extra],
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        self.lines: queue.SimpleQueue[str] = queue.SimpleQueue()
-        self.seen: list[str] = []
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
-        assert self.process.stderr is not None
-        for line in self.process.stderr:
-            self.lines.put(line.rstrip("\n"))
-        self.lines.put("")  # end of output
-
-    def wait_line(self, text: str) -> str:
-        """The first stderr line holding ``text``; fails on exit or after TIMEOUT."""
-        deadline = time.monotonic() + TIMEOUT
-        while True:
-            line = self.lines.get(timeout=max(deadline - time.monotonic(), 0.001))
-            self.seen.append(line)
-            if text in line:
-                return line
-            if line == "" and self.process.poll() is not None:
-                raise AssertionError(f"the recorder exited: {self.seen}")
-
-    def stop(self, sig: int) -> tuple[int, list[str]]:
-        """Send ``sig``; the exit code and every stderr line after the ones already seen."""
-        self.process.send_signal(sig)
-        code = self.process.wait(TIMEOUT)
-        rest = []
-        while (line := self.lines.get(timeout=TIMEOUT)) != "":
-            rest.append(line)
-        return code, rest
-
-    def end(self) -> None:
-        """End the process if a failed test left it running, printing what it said."""
-        if self.process.poll() is None:
-            self.process.terminate()
-            try:
-                self.process.wait(TIMEOUT)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
-            with contextlib.suppress(queue.Empty):
-                while line := self.lines.get(timeout=1.0):
-                    self.seen.append(line)
-            print("recorder stderr:", *self.seen, sep="\n  ")
-
-
-@contextlib.contextmanager
-def recorder(endpoint: str, out: Path, fleet: str, *extra: str) -> Iterator[RecorderProcess]:
-    """A running recorder, past its "recording" line; killed on the way out if still alive."""
-    child = RecorderProcess(endpoint, out, fleet, *extra)
-    try:
-        child.wait_line("recording")
-        yield child
-    finally:
-        child.end()
 
 
 @contextlib.contextmanager
@@ -128,21 +54,6 @@ def router(endpoint: str) -> Iterator[zenoh.Session]:
         yield session
     finally:
         session.close()  # type: ignore[no-untyped-call]
-
-
-def wait_for(condition: Callable[[], bool], what: str) -> None:
-    """Poll ``condition`` every 20 ms until it holds; fail after TIMEOUT."""
-    deadline = time.monotonic() + TIMEOUT
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.02)  # polling interval, bounded above by TIMEOUT
-
-
-def wait_subscribed(publisher: zenoh.Publisher) -> None:
-    """Until a subscriber (the recorder's) matches ``publisher``."""
-    # matching_status is a MatchingStatus (the stub says bool, and any object is truthy)
-    wait_for(lambda: publisher.matching_status.matching, "the recorder's subscription")
 
 
 def recorded_so_far(path: Path) -> list[McapMessage]:
@@ -193,44 +104,13 @@ def test_schemas_are_valid_json_schema_that_accepts_real_messages(kind: type[Any
 # --- a real trial -----------------------------------------------------------------------
 
 
-class GatedLauncher(Launcher):
-    """A trial whose router, once up, runs ``on_router`` before any robot process starts."""
-
-    def __init__(self, plan: Plan, endpoint: str, on_router: Callable[[zenoh.Session], None]):
-        super().__init__(plan, NetworkOptions(listen=(endpoint,), fleet="rec"), lambda _: None)
-        self._on_router = on_router
-
-    def _open(self) -> zenoh.Session:
-        session = super()._open()
-        self._on_router(session)
-        return session
-
-
 @pytest.mark.slow
 def test_a_lockstep_trial_is_recorded_whole(tmp_path: Path) -> None:
     out = tmp_path / "trial.mcap"
-    endpoint = free_endpoint()
     scenario = load_scenario(PAPER)
     plan = Plan(PAPER, scenario, scenario.robot_ids, "lockstep", "dsr", 3.0)
-    with contextlib.ExitStack() as stack:
-        children: list[RecorderProcess] = []
-
-        def start_recorder(session: zenoh.Session) -> None:
-            children.append(
-                stack.enter_context(recorder(endpoint, out, "rec", "--scenario", PAPER))
-            )
-            probe = session.declare_publisher(keys.twin("rec", "probe"))
-            wait_subscribed(probe)
-            probe.undeclare()  # type: ignore[no-untyped-call]
-
-        launcher = GatedLauncher(plan, endpoint, start_recorder)
-        try:
-            metrics = launcher.run()
-            steps = metrics.count - 1
-            wait_for(lambda: _snapshot_steps(out) == list(range(steps + 1)), "every snapshot")
-            code, lines = children[0].stop(signal.SIGINT)
-        finally:
-            launcher.close()
+    metrics, code, lines = record_trial(plan, out, "rec", "--scenario", PAPER)
+    steps = metrics.count - 1
     assert code == 0, lines
     assert len(lines) == 1, lines
     assert " messages on " in lines[0]
@@ -269,20 +149,6 @@ def test_a_lockstep_trial_is_recorded_whole(tmp_path: Path) -> None:
     assert info["cohesive"]["cohesive-viewer version"] == metadata.version("cohesive-viewer")
     assert info["cohesive"]["cohesive-protocols version"] == metadata.version("cohesive-protocols")
     assert info["cohesive"]["fleet"] == "rec"
-
-
-def _snapshot_steps(path: Path) -> list[int]:
-    """Steps of the snapshots recorded so far, in file order."""
-    with intact_records(path) as reading:
-        records = list(reading)
-    snapshot_channels = {
-        r.id for r in records if getattr(r, "topic", None) == keys.twin("rec", "snapshot")
-    }
-    return [
-        decode(r.data, Snapshot).step
-        for r in records
-        if isinstance(r, McapMessage) and r.channel_id in snapshot_channels
-    ]
 
 
 # --- payloads, signals, kill -9 ---------------------------------------------------------
