@@ -28,6 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "stop": ("cohesive.twin.commands.stop", "stop every robot now (operator)"),
     "router": ("cohesive.twin.commands.router", "host a Zenoh router for a fleet"),
     "record": ("cohesive.viewer.commands.record", "record a fleet's messages to MCAP (or salvage)"),
+    "report": ("cohesive.viewer.commands.report", "metrics, Table I and figures from recordings"),
 }
 """Subcommand name → (module with add_arguments/run, one-line summary)."""
 

@@ -1,0 +1,359 @@
+"""``cohesive report``: a recorded lockstep trial reports what ``cohesive sim`` computes, two
+recordings give Table I, losses are counted, figures are PNG files, and bad input is one line
+with exit code 2. Recordings are made from the simulator (fast, exact) and, once, from a real
+distributed trial recorded by ``cohesive record``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from cohesive.agent.trajectory import filtered_step
+from cohesive.protocols import keys
+from cohesive.protocols.messages import Health, RobotState, Snapshot, TwinStatus, encode
+from cohesive.protocols.scenario import LawKind, load_scenario
+from cohesive.twin.launcher import Plan
+from cohesive.twin.law_check import load_network
+from cohesive.twin.metrics import deformation
+from cohesive.twin.simulate import SimResult, simulate
+from cohesive.viewer.commands.report import default_folder
+from cohesive.viewer.recording import Recording
+from tests.conftest import PAPER, Outcome
+from tests.recording import record_trial
+
+FLEET = "rep"
+PNG = b"\x89PNG\r\n\x1a\n"
+FIGURES = {"force.png", "deformation.png", "trajectory.png", "positions.png"}
+SECOND = 1_000_000_000
+"""[ns]"""
+
+
+@dataclass(frozen=True)
+class Made:
+    """A recording made from a simulation, and that simulation."""
+
+    path: Path
+    result: SimResult
+
+
+def make_recording(
+    path: Path,
+    law: LawKind,
+    steps: int,
+    *,
+    scenario: bool = True,
+    states: bool = True,
+    skip: Iterable[int] = (),
+    garbage: int = 0,
+) -> Made:
+    """Record the simulated paper trial as the twin and agents would publish it: a snapshot per
+    step (less ``skip``), each robot's state per update and one health report per robot; with
+    ``garbage`` payloads on the snapshot key that are not snapshots."""
+    paper, network = load_network(PAPER)
+    chosen = msgspec.structs.replace(paper.law, kind=law)
+    trajectory = paper.trajectory
+    source = filtered_step(trajectory.step, trajectory.cutoff, paper.dt, steps + 1)
+    target = np.array(trajectory.step)
+    result = simulate(network, chosen, paper.dt, source[:steps], target=target, record=True)
+    assert result.positions is not None
+    info = {"cohesive": {"fleet": FLEET}}
+    if scenario:
+        info["scenario"] = {"path": str(PAPER), "text": PAPER.read_text(encoding="utf-8")}
+    skipped = set(skip)
+    with path.open("xb") as output:
+        recording = Recording(output, info)
+        status = TwinStatus(phase="running", agents=[], virtual=[], steps=steps, dropped={"x": 2})
+        recording.write(keys.twin(FLEET, "status"), encode(status), SECOND, SECOND)
+        for m in range(steps + 1):
+            at = 2 * SECOND + m * 30_000_000
+            y = result.positions[m]
+            f = network.forces(y)
+            if m not in skipped:
+                snapshot = Snapshot(
+                    step=m,
+                    time=m * paper.dt,
+                    positions=y.astype("<f8").tobytes(),
+                    forces=f.astype("<f8").tobytes(),
+                    deformation=deformation(y),
+                    source=_vector(source[m]),
+                )
+                recording.write(keys.twin(FLEET, "snapshot"), encode(snapshot), at, at)
+            if states and m < steps:
+                moved = result.positions[m + 1]
+                for k, rid in enumerate(network.ids):
+                    state = RobotState(
+                        robot=rid,
+                        step=m,
+                        time=m * paper.dt,
+                        position=_vector(y[k]),
+                        origin=_vector(y[k]),
+                        force=_vector(f[k]),
+                        velocity=_vector((moved[k] - y[k]) / paper.dt),
+                        command_time=m * paper.dt,
+                        hold_after=paper.dt,
+                        source=_vector(source[m]) if k == 0 else None,
+                        law=law,
+                        running=True,
+                    )
+                    recording.write(keys.robot_state(FLEET, rid), encode(state), at + 1, at + 1)
+        for _ in range(garbage):
+            recording.write(keys.twin(FLEET, "snapshot"), b"\x00not a snapshot", at, at)
+        if states:
+            for k, rid in enumerate(network.ids):
+                health = Health(
+                    robot=rid,
+                    steps=steps,
+                    period_mean_ms=30.0,
+                    jitter_p50_ms=0.1,
+                    jitter_p99_ms=0.5 + k,
+                    overruns=k,
+                    sensing_age_p99_ms=1.0 + k,
+                    dropped={"tick": k},
+                )
+                recording.write(keys.robot_health(FLEET, rid), encode(health), at + 2, at + 2)
+        recording.finish()
+    return Made(path, result)
+
+
+def _vector(value: Any) -> tuple[float, float, float]:
+    return (float(value[0]), float(value[1]), float(value[2]))
+
+
+@pytest.fixture(scope="module")
+def full(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Made]:
+    """The paper's whole 120 s trial, recorded for each law."""
+    folder = tmp_path_factory.mktemp("full")
+    return {law: make_recording(folder / f"{law}.mcap", law, 4000) for law in ("baseline", "dsr")}
+
+
+def _assert_png_files(folder: Path, names: set[str]) -> None:
+    assert {p.name for p in folder.iterdir()} >= names
+    for name in names:
+        data = (folder / name).read_bytes()
+        assert data.startswith(PNG), name
+        assert len(data) > 10_000, name
+
+
+METRICS = ("max_deformation_m", "max_force_n", "settling_time_s", "max_speed_m_s", "steps")
+
+
+def _assert_same_metrics(report: dict[str, Any], sim: dict[str, Any], rel: float) -> None:
+    for key in METRICS:
+        if sim[key] is None:
+            assert report[key] is None, key
+        else:
+            assert report[key] == pytest.approx(sim[key], rel=rel), key
+
+
+# --- the acceptance check: a real lockstep trial -----------------------------------------
+
+
+@pytest.mark.slow
+def test_a_recorded_lockstep_trial_reports_what_sim_computes(
+    tmp_path: Path, cohesive: Callable[..., Outcome]
+) -> None:
+    # `cohesive up --duration 3` runs round(3 / δt) = 100 twin steps, snapshots 0…100, and
+    # `cohesive sim --duration 3` simulates the same 100 updates (101 samples).
+    out = tmp_path / "a.mcap"
+    scenario = load_scenario(PAPER)
+    plan = Plan(str(PAPER), scenario, scenario.robot_ids, "lockstep", "dsr", 3.0)
+    metrics, code, lines = record_trial(plan, out, FLEET, "--scenario", str(PAPER))
+    assert code == 0, lines
+    assert metrics.count == 101
+
+    outcome = cohesive("report", str(out), "--json")
+    assert outcome.code == 0, outcome.err
+    report = outcome.json()
+    sim = cohesive("sim", str(PAPER), "--law", "dsr", "--duration", "3", "--json").json()
+    _assert_same_metrics(report, sim, rel=1e-9)
+    assert report["max_deformation_m"] == pytest.approx(metrics.deformation.max(), rel=1e-12)
+    assert (report["law"], report["law_from"]) == ("dsr", "robot states")
+    assert (report["first_step"], report["steps"]) == (0, 100)
+    assert report["lost"]["snapshots_missing"] == 0
+    assert not any(sum(c.values()) for c in report["lost"]["dropped"].values())
+    assert set(report["robots"]) == set(scenario.robot_ids)
+    for robot in report["robots"].values():
+        assert robot["states"] == 100
+        assert robot["max_force_reading_n"] == pytest.approx(robot["max_force_n"], rel=1e-9)
+    assert report["complete"] is True
+    assert report["twin_phase"] == "done"
+    _assert_png_files(default_folder(out), FIGURES)
+
+    # Against the simulated baseline over the same 3 s: the reductions of `sim --compare`.
+    baseline = tmp_path / "baseline.mcap"
+    make_recording(baseline, "baseline", 100)
+    both = cohesive("report", str(out), str(baseline), "--json", "--out", str(tmp_path / "cmp"))
+    assert both.code == 0, both.err
+    compared = both.json()
+    reference = cohesive("sim", str(PAPER), "--compare", "--duration", "3", "--json").json()
+    assert compared["baseline"]["file"] == str(baseline)
+    for law in ("baseline", "dsr"):
+        _assert_same_metrics(compared[law], reference[law], rel=1e-9)
+    for key, value in reference["reduction"].items():
+        assert compared["reduction"][key] == pytest.approx(value, rel=1e-9)
+
+
+# --- recordings made from the simulator --------------------------------------------------
+
+
+def test_two_recordings_give_table_one(
+    tmp_path: Path, cohesive: Callable[..., Outcome], full: dict[str, Made]
+) -> None:
+    out = tmp_path / "figures"
+    # Given DSR first: which is which comes from the recorded law.
+    outcome = cohesive(
+        "report", str(full["dsr"].path), str(full["baseline"].path), "--out", str(out), "--json"
+    )
+    assert outcome.code == 0, outcome.err
+    values = outcome.json()
+    reference = cohesive("sim", str(PAPER), "--compare", "--json").json()
+    for law in ("baseline", "dsr"):
+        _assert_same_metrics(values[law], reference[law], rel=1e-12)
+        assert values[law]["law"] == law
+    assert values["baseline"]["max_deformation_m"] == pytest.approx(0.058242, rel=1e-3)
+    assert values["dsr"]["max_deformation_m"] == pytest.approx(0.0056349, rel=1e-3)
+    assert values["reduction"] == pytest.approx(reference["reduction"], rel=1e-12)
+    assert values["figures"] == {name: str(out / name) for name in FIGURES}
+    _assert_png_files(out, FIGURES)
+
+    table = cohesive("report", str(full["baseline"].path), str(full["dsr"].path), "--out", str(out))
+    assert table.code == 0, table.err
+    assert "90.3 %" in table.out
+    assert "90.4 %" in table.out
+    assert "law baseline (from robot states)" in table.out
+    assert "42.66" in table.out
+    assert "no snapshot steps missing" in table.out
+
+
+def test_one_recording_reports_each_robot(
+    tmp_path: Path, cohesive: Callable[..., Outcome], full: dict[str, Made]
+) -> None:
+    made = full["dsr"]
+    values = cohesive("report", str(made.path), "--json", "--out", str(tmp_path)).json()
+    assert values["max_deformation_m"] == made.result.max_deformation_m
+    assert values["max_force_n"] == made.result.max_force_n
+    assert values["settling_time_s"] == made.result.settling_time_s
+    assert values["max_speed_m_s"] == made.result.max_speed_m_s
+    assert values["scenario"] == "paper"
+    assert values["dt_s"] == 0.03
+    assert (values["twin_phase"], values["twin_reason"]) == ("running", "")
+    r1, r4 = values["robots"]["r1"], values["robots"]["r4"]
+    assert r1["states"] == 4000
+    assert r1["max_force_reading_n"] == pytest.approx(r1["max_force_n"], rel=1e-12)
+    assert (r4["loop_jitter_p99_ms"], r4["sensing_age_p99_ms"], r4["overruns"]) == (3.5, 4.0, 3)
+    assert values["lost"]["dropped"] == {
+        "recording": {},
+        "twin": {"x": 2},
+        **{f"r{k + 1}": {"tick": k} for k in range(4)},
+    }
+    text = cohesive("report", str(made.path), "--out", str(tmp_path))
+    assert text.code == 0, text.err
+    assert "cohesive DSR" in text.out
+    assert "jitter p99 [ms]" in text.out
+    assert "twin 2 (x 2)" in text.out
+    assert f"figures in {tmp_path}" in text.out
+
+
+def test_missing_snapshots_and_malformed_payloads_are_counted(
+    tmp_path: Path, cohesive: Callable[..., Outcome]
+) -> None:
+    path = tmp_path / "gaps.mcap"
+    made = make_recording(path, "baseline", 200, skip=(50, 51, 120), garbage=3)
+    values = cohesive("report", str(path), "--json").json()
+    lost = values["lost"]
+    assert (lost["snapshots_missing"], lost["first_missing_step"]) == (3, 50)
+    assert lost["dropped"]["recording"] == {"snapshot": 3}
+    present = np.delete(made.result.deformation, [50, 51, 120])
+    assert values["max_deformation_m"] == float(present.max())
+    assert values["steps"] == 200
+    assert values["max_speed_m_s"] <= made.result.max_speed_m_s
+    assert "3 snapshot steps missing (first: step 50)" in cohesive("report", str(path)).out
+
+
+def test_law_falls_back_to_the_scenario_and_comparison_needs_known_laws(
+    tmp_path: Path, cohesive: Callable[..., Outcome]
+) -> None:
+    stateless = tmp_path / "stateless.mcap"
+    make_recording(stateless, "baseline", 50, states=False)
+    values = cohesive("report", str(stateless), "--json").json()
+    # paper.toml says dsr; without robot states the report can only go by the scenario.
+    assert (values["law"], values["law_from"]) == ("dsr", "scenario (no robot states recorded)")
+    bare = tmp_path / "bare.mcap"
+    made = make_recording(bare, "baseline", 50, states=False, scenario=False)
+    values = cohesive("report", str(bare), "--json").json()
+    assert values["law"] is None
+    assert values["scenario"] is None
+    assert list(values["robots"]) == ["robot 1", "robot 2", "robot 3", "robot 4"]
+    assert values["dt_s"] == pytest.approx(0.03, rel=1e-12)
+    assert values["max_deformation_m"] == made.result.max_deformation_m
+    _one_line_error(cohesive("report", str(bare), str(stateless)), "its law is unknown")
+
+
+def test_a_cut_off_recording_reports_what_is_whole(
+    tmp_path: Path, cohesive: Callable[..., Outcome], full: dict[str, Made]
+) -> None:
+    data = full["baseline"].path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    values = cohesive("report", str(cut), "--json").json()
+    assert values["complete"] is False
+    assert "cut off" in values["stopped"]
+    assert 100 < values["steps"] < 4000
+    assert "this covers what was whole on disk" in cohesive("report", str(cut)).out
+
+
+# --- mistakes ---------------------------------------------------------------------------
+
+
+def _one_line_error(outcome: Outcome, text: str) -> None:
+    assert outcome.code == 2
+    assert outcome.out == ""
+    lines = outcome.err.strip().splitlines()
+    assert len(lines) == 1, outcome.err
+    assert lines[0].startswith("cohesive report: error: ")
+    assert text in lines[0]
+    assert "Traceback" not in outcome.err
+
+
+def test_two_recordings_of_one_law_are_refused(
+    tmp_path: Path, cohesive: Callable[..., Outcome], full: dict[str, Made]
+) -> None:
+    path = str(full["dsr"].path)
+    _one_line_error(cohesive("report", path, path, "--out", str(tmp_path)), "both ran the dsr law")
+    assert not any(tmp_path.iterdir())
+
+
+def test_bad_input_is_one_line_exit_2(tmp_path: Path, cohesive: Callable[..., Outcome]) -> None:
+    _one_line_error(cohesive("report", str(tmp_path / "missing.mcap")), "cannot read")
+    text = tmp_path / "notes.mcap"
+    text.write_text("not a recording\n", encoding="utf-8")
+    _one_line_error(cohesive("report", str(text)), "is not an MCAP file")
+    empty = tmp_path / "empty.mcap"
+    with empty.open("xb") as output:
+        Recording(output, {"cohesive": {"fleet": FLEET}}).finish()
+    _one_line_error(cohesive("report", str(empty)), "holds no twin snapshots")
+    small = make_recording(tmp_path / "small.mcap", "dsr", 5).path
+    with small.open("rb") as handle:
+        summary = make_reader(handle).get_summary()
+    assert summary is not None
+    (chunk,) = summary.chunk_indexes
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(small.read_bytes()[: chunk.chunk_start_offset + chunk.chunk_length // 2])
+    _one_line_error(cohesive("report", str(cut)), "reading stopped early")
+    one = tmp_path / "one.mcap"
+    make_recording(one, "dsr", 3, skip=(1, 2, 3))
+    _one_line_error(cohesive("report", str(one)), "a report needs two or more")
+    assert not (tmp_path / "empty-report").exists()
+
+
+def test_default_folder_is_beside_the_first_file() -> None:
+    assert default_folder(Path("runs/trial.mcap")) == Path("runs/trial-report")
+    assert default_folder(Path("trial")) == Path("trial-report")

@@ -1,0 +1,135 @@
+"""Report on a recorded trial, or compare two: the baseline against cohesive DSR (Table I).
+
+Reads an MCAP file of `cohesive record` (a cut-off one too: what is whole on disk). Prints the
+max deformation D̄ [m], the max force f̄ [N], the 2 % settling time [s] and the max speed [m/s],
+computed as `cohesive sim` computes them, so a lockstep recording gives the simulator's numbers;
+per robot its largest force, loop jitter and sensing age (from its health reports); and what was
+lost: snapshot steps missing from the file, and messages dropped as malformed. The window runs
+from the goal (the step before the virtual source moves) to the last snapshot.
+
+With two recordings, one must be of each law (the law the robots' states report, else the
+recorded scenario's) and the reductions are printed. PNG figures go into --out DIR: the force on
+each robot (a panel per recording), the deformation D, the trajectory y_d and the positions.
+
+examples:
+  cohesive report trial.mcap
+  cohesive report baseline.mcap dsr.mcap --out figures --json
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, TextIO
+
+if TYPE_CHECKING:
+    from cohesive.viewer.report import RobotReport, TrialReport
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags of ``cohesive report``."""
+    parser.add_argument("file", metavar="FILE.mcap", help="a recording of `cohesive record`")
+    parser.add_argument(
+        "second", nargs="?", metavar="FILE2.mcap", help="a recording of the other law, to compare"
+    )
+    parser.add_argument(
+        "--out", metavar="DIR", help="folder for the figures (default: <FILE>-report beside FILE)"
+    )
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def default_folder(first: Path) -> Path:
+    """run.mcap → run-report/ beside it."""
+    return first.with_name(f"{first.name.removesuffix('.mcap')}-report")
+
+
+def run(args: argparse.Namespace, out: TextIO) -> int:
+    """Run ``cohesive report``; returns the exit code."""
+    import json
+
+    from cohesive.protocols.errors import UserError
+    from cohesive.twin.table import comparison
+    from cohesive.viewer.recorded import read_recording
+    from cohesive.viewer.report import analyse, baseline_and_dsr
+    from cohesive.viewer.report_plots import write_figures
+
+    paths = [Path(args.file), *([Path(args.second)] if args.second else [])]
+    reports = [analyse(read_recording(path)) for path in paths]
+    if len(reports) == 2:
+        reports = list(baseline_and_dsr(reports))
+    folder = Path(args.out) if args.out else default_folder(paths[0])
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        figures = write_figures(reports, folder)
+    except OSError as exc:
+        raise UserError(f"--out: cannot write figures into {folder}: {exc.strerror}") from None
+    summaries = [report.summary() for report in reports]
+    if args.json:
+        payload = comparison(*summaries) if len(summaries) == 2 else summaries[0]
+        json.dump({**payload, "figures": figures}, out)
+        out.write("\n")
+    else:
+        out.write(_text(reports, summaries, figures))
+    return 0
+
+
+def _text(
+    reports: list[TrialReport], summaries: list[dict[str, Any]], figures: dict[str, str]
+) -> str:
+    from cohesive.twin.table import text_table
+
+    lines = [_heading(report) for report in reports]
+    lines += ["", text_table(summaries).rstrip("\n")]
+    for report in reports:
+        lines += ["", f"{Path(report.file).name}:", *_robot_table(report.robots), _losses(report)]
+        if not report.complete:
+            lines.append(f"  cut off ({report.stopped}); this covers what was whole on disk")
+    folder = Path(next(iter(figures.values()))).parent
+    lines += ["", f"figures in {folder}: {', '.join(figures)}"]
+    return "\n".join(lines) + "\n"
+
+
+def _heading(report: TrialReport) -> str:
+    scenario = f"scenario {report.scenario}" if report.scenario else "no scenario recorded"
+    twin = f"; twin {report.twin_phase}" if report.twin_phase else ""
+    if report.twin_reason:
+        twin += f" ({report.twin_reason})"
+    return (
+        f"{report.file}: {scenario}, law {report.law or 'unknown'} (from {report.law_from}); "
+        f"{report.steps} steps of {report.dt:g} s from step {report.first_step}{twin}"
+    )
+
+
+def _cell(value: float | None, digits: int) -> str:
+    return "—" if value is None else f"{value:.{digits}f}"
+
+
+def _robot_table(robots: list[RobotReport]) -> list[str]:
+    lines = [
+        f"  {'robot':10}{'force [N]':>12}{'reading [N]':>16}{'jitter p99 [ms]':>17}"
+        f"{'sensing p99 [ms]':>18}{'overruns':>10}{'dropped':>9}"
+    ]
+    for robot in robots:
+        lines.append(
+            f"  {robot.id:10}{_cell(robot.max_force_n, 6):>12}"
+            f"{_cell(robot.max_force_reading_n, 6):>16}{_cell(robot.loop_jitter_p99_ms, 3):>17}"
+            f"{_cell(robot.sensing_age_p99_ms, 3):>18}"
+            f"{'—' if robot.overruns is None else robot.overruns:>10}"
+            f"{sum(robot.dropped.values()):>9}"
+        )
+    return lines
+
+
+def _losses(report: TrialReport) -> str:
+    missing = "no snapshot steps missing"
+    if report.snapshots_missing:
+        missing = (
+            f"{report.snapshots_missing} snapshot steps missing "
+            f"(first: step {report.first_missing_step})"
+        )
+    dropped = [
+        f"{source} {sum(counts.values())} ({', '.join(f'{k} {v}' for k, v in counts.items())})"
+        for source, counts in report.dropped.items()
+        if sum(counts.values())
+    ]
+    return f"  lost: {missing}; dropped as malformed: {'; '.join(dropped) or 'none'}"
