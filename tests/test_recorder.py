@@ -34,6 +34,7 @@ from cohesive.protocols.messages import (
 from cohesive.protocols.scenario import load_scenario
 from cohesive.protocols.session import NetworkOptions, open_session
 from cohesive.twin.launcher import Plan
+from cohesive.viewer import foxglove_scene
 from cohesive.viewer.recording import CHUNK_SIZE, Recording, schema_name, schema_of
 from cohesive.viewer.salvage import MAGIC, intact_records, salvage
 from tests.conftest import Outcome
@@ -126,6 +127,8 @@ def test_a_lockstep_trial_is_recorded_whole(tmp_path: Path) -> None:
 
     validators = {}
     for channel in summary.channels.values():
+        if channel.topic == foxglove_scene.TOPIC:
+            continue  # the derived view for Foxglove, checked in test_foxglove.py
         kind = keys.message_type(channel.topic)
         assert kind is not None, channel.topic
         schema = summary.schemas[channel.schema_id]
@@ -134,6 +137,8 @@ def test_a_lockstep_trial_is_recorded_whole(tmp_path: Path) -> None:
         assert channel.message_encoding == "msgpack"
         validators[channel.id] = (kind, jsonschema.Draft202012Validator(json.loads(schema.data)))
     for _, channel, message in messages:
+        if channel.topic == foxglove_scene.TOPIC:
+            continue
         kind, validator = validators[channel.id]
         decoded = decode(message.data, kind)  # the payload as it crossed the network
         validator.validate(json.loads(msgspec.json.encode(decoded)))
