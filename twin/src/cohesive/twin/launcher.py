@@ -19,7 +19,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Literal, TypeVar
 
 import numpy as np
 import zenoh
@@ -45,6 +45,8 @@ EMULATOR_READY = "ready"
 """The line ``cohesive emulate`` prints once its ports are up."""
 RECORDER_READY = "cohesive record: recording"
 """How ``cohesive record`` starts the line it prints once subscribed."""
+VIEWER_READY = "cohesive view: serving "
+"""How ``cohesive view`` starts the line with its URL."""
 STARTUP_TIMEOUT = 30.0
 """Seconds for every child to come up (16 agents importing numpy on 2 cores take a while)."""
 GRACE = 5.0
@@ -97,6 +99,8 @@ class Plan:
     """The emulator's rig file."""
     record: str | None = None
     """An MCAP file to record the whole trial into."""
+    view_port: int | None = None
+    """Serve the live viewer on this HTTP port (0: any free one); None: no viewer."""
 
     @property
     def hardware(self) -> list[str]:
@@ -143,6 +147,23 @@ class Child:
                 self.process.wait()
 
 
+def wait_for_line(child: Child, ready: str) -> str:
+    """The first line of ``child``'s log starting with ``ready``, waiting up to
+    STARTUP_TIMEOUT; LaunchError when the child exits first or the time runs out."""
+    deadline = time.monotonic() + STARTUP_TIMEOUT
+    while True:
+        lines = child.log.read_text(encoding="utf-8", errors="replace").split("\n")
+        found = next((line for line in lines if line.startswith(ready)), None)
+        if found is not None:
+            return found
+        code = child.process.poll()
+        if code is not None:
+            raise LaunchError(f"the {child.name} exited (code {code}): {child.tail()}")
+        if time.monotonic() > deadline:
+            raise LaunchError(f"timed out after {STARTUP_TIMEOUT:g} s waiting for the {child.name}")
+        time.sleep(0.05)  # polling the child's log, bounded by STARTUP_TIMEOUT
+
+
 def _command_argv(command: str, plan: Plan, endpoint: str, fleet: str) -> list[str]:
     argv = [sys.executable, "-m", "cohesive.cli", command, plan.scenario_path]
     argv += ["--clock", plan.clock, "--law", plan.law, "--connect", endpoint, "--fleet", fleet]
@@ -153,12 +174,26 @@ class Launcher:
     """Runs one trial. ``run`` returns the metrics; ``close`` ends everything."""
 
     def __init__(
-        self, plan: Plan, options: NetworkOptions, progress: Callable[[str], None]
+        self,
+        plan: Plan,
+        options: NetworkOptions,
+        progress: Callable[[str], None],
+        router: str | None = None,
+        announce: Callable[[str], None] = lambda line: None,
     ) -> None:
+        """``router``: the endpoint of a router to join as a client (a demo hosts one for
+        several trials); by default the launcher hosts the router itself. ``announce`` gets
+        lines the user must see at once, such as the viewer's URL."""
         self.plan = plan
-        self.options = options.for_router()
         self.fleet = options.fleet
-        self.endpoint = self.options.listen[0]
+        self.announce = announce
+        self._mode: Literal["router", "client"] = "router" if router is None else "client"
+        if router is None:
+            self.options = options.for_router()
+            self.endpoint = self.options.listen[0]
+        else:
+            self.options = NetworkOptions(connect=(router,), fleet=options.fleet)
+            self.endpoint = router
         self.progress = progress
         self.observed = Observed()
         self.children: list[Child] = []
@@ -170,7 +205,7 @@ class Launcher:
     # --- network observation ------------------------------------------------------------
 
     def _open(self) -> zenoh.Session:
-        session = open_session(self.options, "router")
+        session = open_session(self.options, self._mode)
         self._session = session
         fleet = self.fleet
         self._entities = [
@@ -236,7 +271,7 @@ class Launcher:
         problem = ""
         for child in self.children:
             code = child.process.poll()
-            if code is not None and child.name in ("emulator", "recorder"):
+            if code is not None and child.name in ("emulator", "recorder", "viewer"):
                 problem = f"the {child.name} exited (code {code}): {child.tail()}"
                 break
             if code is not None and child.name != "twin":
@@ -322,6 +357,8 @@ class Launcher:
         realtime = plan.clock == "realtime"
         if plan.record:
             self._start_recorder(logs, plan.record)
+        if plan.view_port is not None:
+            self._start_viewer(logs, plan.view_port)
         ports = dict(plan.serial)
         if plan.emulate:
             ports.update(self._start_emulator(logs))
@@ -399,21 +436,20 @@ class Launcher:
         self.progress(f"starting the recorder ({path})")
         self._start_until("recorder", argv, logs, RECORDER_READY)
 
-    def _start_until(self, name: str, argv: list[str], logs: Path, ready: str) -> Child:
-        """Start a helper process and wait until its log has a line starting with ``ready``."""
+    def _start_viewer(self, logs: Path, port: int) -> None:
+        """Start ``cohesive view`` on the trial and announce its URL once it serves."""
+        argv = [sys.executable, "-m", "cohesive.cli", "view", "--port", str(port)]
+        argv += ["--scenario", self.plan.scenario_path]
+        argv += ["--connect", self.endpoint, "--fleet", self.fleet]
+        self.progress("starting the viewer")
+        line = self._start_until("viewer", argv, logs, VIEWER_READY)
+        self.announce(f"viewer: {line.removeprefix(VIEWER_READY)}")
+
+    def _start_until(self, name: str, argv: list[str], logs: Path, ready: str) -> str:
+        """Start a helper process and wait for its line starting with ``ready`` (returned)."""
         child = Child(name, argv, logs)
         self.children.append(child)
-        deadline = time.monotonic() + STARTUP_TIMEOUT
-        while not any(
-            line.startswith(ready) for line in child.log.read_text(errors="replace").split("\n")
-        ):
-            code = child.process.poll()
-            if code is not None:
-                raise LaunchError(f"the {name} exited (code {code}): {child.tail()}")
-            if time.monotonic() > deadline:
-                raise LaunchError(f"timed out after {STARTUP_TIMEOUT:g} s waiting for the {name}")
-            time.sleep(0.05)  # polling the child's log, bounded by STARTUP_TIMEOUT
-        return child
+        return wait_for_line(child, ready)
 
     def recorder_summary(self) -> str:
         """What the recorder said when it finished ("" without a recorder); after ``close``."""

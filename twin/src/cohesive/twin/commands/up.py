@@ -11,6 +11,7 @@ springs to each other are physical; springs to the other robots are emulated by 
 examples:
   cohesive up scenarios/paper.toml --clock lockstep --json
   cohesive up scenarios/paper.toml --clock lockstep --record trial.mcap
+  cohesive up scenarios/paper.toml --duration 30 --view
   cohesive up scenarios/paper.toml --agents r1,r2 --clock realtime --duration 20
   cohesive up scenarios/paper.toml --emulate all --duration 20
   cohesive up scenarios/paper.toml --emulate r1,r2 --agents none
@@ -42,6 +43,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument(
         "--record", metavar="FILE.mcap", help="record every message of the trial (cohesive record)"
+    )
+    parser.add_argument(
+        "--view",
+        nargs="?",
+        const=8080,
+        type=int,
+        metavar="PORT",
+        help="watch live in the browser (cohesive view; port 8080 or the next free one)",
     )
     add_hardware_arguments(parser)
     add_network_arguments(parser)
@@ -133,10 +142,15 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         seed=args.seed,
         rig=args.rig,
         record=args.record,
+        view_port=args.view,
     )
     tty = sys.stderr.isatty()
     progress = status_line(tty)
-    launcher = Launcher(plan, network_options(args), progress)
+
+    def announce(line: str) -> None:
+        print(f"\r{line:60}" if tty else line, file=sys.stderr, flush=True)
+
+    launcher = Launcher(plan, network_options(args), progress, announce=announce)
     try:
         with interrupt_on_sigterm():
             metrics = launcher.run()

@@ -1,0 +1,140 @@
+"""The paper's trial, live: both laws one after the other, as agent processes in real time,
+watched in the browser and recorded, then Table I from the two recordings.
+
+It hosts a Zenoh router for the whole demo, starts the viewer (its URL is printed first), runs
+the baseline law and then the cohesive DSR law, each with the recorder on, and prints the
+comparison of the two recordings with `cohesive report`. No hardware is needed. The recordings
+and the report's figures stay in --out; `cohesive view --replay DIR/dsr.mcap` plays one again.
+Ctrl-C ends every process.
+
+examples:
+  cohesive demo
+  cohesive demo --duration 60 --port 8081 --out demo
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING, TextIO
+
+from cohesive.protocols.session import NetworkOptions, add_network_arguments
+
+if TYPE_CHECKING:
+    from cohesive.twin.launcher import Plan
+
+LAWS = ("baseline", "dsr")
+DURATION = 30.0
+"""Seconds of each law's trial: the source covers most of its 0.5 m step by then."""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags of ``cohesive demo``."""
+    parser.add_argument("--scenario", metavar="FILE", help="default: the shipped paper.toml")
+    parser.add_argument(
+        "--duration", type=float, default=DURATION, metavar="S", help="seconds per law"
+    )
+    parser.add_argument("--port", type=int, default=8080, help="the viewer's HTTP port")
+    parser.add_argument(
+        "--out", metavar="DIR", help="recordings and figures (default: cohesive-demo-<time>)"
+    )
+    add_network_arguments(parser)
+
+
+def run(args: argparse.Namespace, out: TextIO) -> int:
+    """Run ``cohesive demo``; returns the exit code."""
+    import tempfile
+    import time
+
+    from cohesive.agent.process import interrupt_on_sigterm
+    from cohesive.protocols.errors import UserError
+    from cohesive.protocols.session import network_options, open_session
+    from cohesive.twin.commands.paper import scenario_path
+    from cohesive.twin.commands.up import status_line
+    from cohesive.twin.launcher import VIEWER_READY, Child, LaunchError, Plan, wait_for_line
+    from cohesive.twin.law_check import load_network
+    from cohesive.viewer.commands import report
+
+    if args.duration <= 0:
+        raise UserError(f"--duration: {args.duration:g} s; give a positive number of seconds")
+    path = str(scenario_path(args.scenario))
+    scenario, _ = load_network(path)
+    folder = Path(args.out or f"cohesive-demo-{time.strftime('%Y%m%d-%H%M%S')}")
+    recordings = {kind: folder / f"{kind}.mcap" for kind in LAWS}
+    taken = [str(p) for p in recordings.values() if p.exists()]
+    if taken:
+        raise UserError(f"--out: {', '.join(taken)} exists; choose another folder")
+    folder.mkdir(parents=True, exist_ok=True)
+    options = network_options(args).for_router()
+    endpoint = options.listen[0]
+    progress = status_line(sys.stderr.isatty())
+
+    def announce(line: str) -> None:
+        print(line, file=sys.stderr, flush=True)
+
+    def plan_for(kind: str) -> Plan:
+        return Plan(
+            scenario_path=path,
+            scenario=scenario,
+            agents=list(scenario.robot_ids),
+            clock="realtime",
+            law=kind,
+            duration=args.duration,
+            record=str(recordings[kind]),
+        )
+
+    with (
+        interrupt_on_sigterm(),
+        open_session(options, "router"),
+        tempfile.TemporaryDirectory(prefix="cohesive-demo-") as logs,
+    ):
+        argv = [sys.executable, "-m", "cohesive.cli", "view", "--port", str(args.port)]
+        argv += ["--scenario", path, "--connect", endpoint, "--fleet", options.fleet]
+        viewer = Child("viewer", argv, Path(logs))
+        try:
+            url = wait_for_line(viewer, VIEWER_READY).removeprefix(VIEWER_READY)
+            announce(f"viewer: {url}  (open it in a browser; it follows both trials)")
+            code = _trials(plan_for, options, endpoint, progress, announce)
+        except LaunchError as exc:
+            print(f"cohesive demo: error: {exc}", file=sys.stderr)
+            return 1
+        finally:
+            viewer.end()
+    if code:
+        return code
+    namespace = argparse.Namespace(
+        file=str(recordings["baseline"]),
+        second=str(recordings["dsr"]),
+        out=str(folder / "report"),
+        json=False,
+    )
+    out.write("\n")
+    report.run(namespace, out)
+    out.write(f"\nreplay: cohesive view --replay {recordings['dsr']}\n")
+    return 0
+
+
+def _trials(
+    plan_for: Callable[[str], Plan],
+    options: NetworkOptions,
+    endpoint: str,
+    progress: Callable[[str], None],
+    announce: Callable[[str], None],
+) -> int:
+    """Both laws' trials on the demo's router; 1 (after saying why) when one fails."""
+    from cohesive.twin.launcher import Launcher, LaunchError
+
+    for number, kind in enumerate(LAWS, 1):
+        plan = plan_for(kind)
+        announce(f"trial {number}/{len(LAWS)}: {kind}, {plan.duration:g} s in real time")
+        launcher = Launcher(plan, options, progress, router=endpoint, announce=announce)
+        try:
+            launcher.run()
+        except LaunchError as exc:
+            print(f"cohesive demo: error: {kind} trial: {exc}", file=sys.stderr)
+            return 1
+        finally:
+            launcher.close()
+    return 0
