@@ -27,6 +27,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "stop": ("cohesive.twin.commands.stop", "stop every robot now (operator)"),
     "router": ("cohesive.twin.commands.router", "host a Zenoh router for a fleet"),
     "record": ("cohesive.viewer.commands.record", "record a fleet's messages to MCAP (or salvage)"),
+    "view": ("cohesive.viewer.commands.view", "watch a fleet live in the browser, or a recording"),
 }
 """Subcommand name → (module with add_arguments/run, one-line summary)."""
 

@@ -1,0 +1,148 @@
+"""The network state as the viewer knows it, built from the messages of one fleet.
+
+Live and replay feed it the same way: a key, its payload and when it arrived. It decodes and
+validates every payload (``messages.decode``); what is malformed, or does not match the layout,
+is counted and dropped. Nothing here touches the network. Not thread-safe: the viewer's loop
+thread owns it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cohesive.protocols import keys
+from cohesive.protocols.messages import (
+    Health,
+    MessageError,
+    RobotState,
+    Snapshot,
+    TwinStatus,
+    decode,
+)
+from cohesive.viewer import scene
+from cohesive.viewer.scene import Floats, Layout
+from cohesive.viewer.series import Series
+
+LOST_AFTER = 1.0
+"""An agent not heard from for this long while the twin runs is shown lost [s]: the link lease."""
+
+
+@dataclass
+class Heard:
+    """The latest of a message and when it arrived [s]."""
+
+    at: float
+    message: RobotState | Health
+
+
+@dataclass
+class FleetState:
+    """Latest snapshot, twin status, and each robot's latest state and health.
+
+    ``at`` times are receipt times in seconds on one clock (live: the Unix clock; replay: the
+    recording's log time). ``series`` gets a row per snapshot when ``record_series`` is set
+    (live); a replay fills it once from the whole file.
+    """
+
+    layout: Layout
+    """Without a scenario, a row that grows to the size of the snapshots."""
+    record_series: bool = True
+    snapshot: Snapshot | None = None
+    displacements: Floats | None = None
+    """n × 3 from the latest snapshot [m; world frame]."""
+    forces: Floats | None = None
+    """n × 3 from the latest snapshot [N; world frame]."""
+    status: TwinStatus | None = None
+    states: dict[str, Heard] = field(default_factory=dict)
+    health: dict[str, Heard] = field(default_factory=dict)
+    gone: set[str] = field(default_factory=set)
+    """Robots whose liveliness token went away (live only)."""
+    series: Series = field(default_factory=Series)
+    received: int = 0
+    dropped: int = 0
+    latest: float = 0.0
+    """Newest receipt time seen [s]."""
+
+    def receive(self, key: str, payload: bytes, at: float) -> None:
+        """Take one sample of the fleet: decode it by its key's message type and keep it."""
+        self.received += 1
+        self.latest = max(self.latest, at)
+        kind = keys.message_type(key)
+        try:
+            if kind is Snapshot:
+                self._snapshot(decode(payload, Snapshot))
+            elif kind is TwinStatus:
+                self.status = decode(payload, TwinStatus)
+            elif kind is RobotState:
+                self._robot(self.states, key, decode(payload, RobotState), at)
+            elif kind is Health:
+                self._robot(self.health, key, decode(payload, Health), at)
+        except MessageError:
+            self.dropped += 1
+
+    @staticmethod
+    def _robot(latest: dict[str, Heard], key: str, message: RobotState | Health, at: float) -> None:
+        if keys.robot_of(key) != message.robot:
+            raise MessageError(f"{key} carries robot {message.robot}")
+        latest[message.robot] = Heard(at, message)
+
+    def presence(self, robot_id: str, up: bool) -> None:
+        """A liveliness token of ``robot_id`` appeared (up) or went away."""
+        if up:
+            self.gone.discard(robot_id)
+        else:
+            self.gone.add(robot_id)
+
+    def reset(self) -> None:
+        """Forget everything heard (a replay seeking); the layout and series stay."""
+        self.snapshot = self.displacements = self.forces = self.status = None
+        self.states.clear()
+        self.health.clear()
+        self.gone.clear()
+
+    def _snapshot(self, snapshot: Snapshot) -> None:
+        n, size = self.layout.size, len(snapshot.positions) // 24
+        if size != n and not self.layout.known and len(snapshot.positions) == 24 * size:
+            self.layout, n = scene.row_layout(size), size  # a row as long as the snapshot
+        if len(snapshot.positions) != 24 * n or len(snapshot.forces) != 24 * n:
+            raise MessageError(f"snapshot arrays for {size} robots, expected {n}")
+        displacements = np.frombuffer(snapshot.positions, dtype="<f8").reshape(n, 3)
+        forces = np.frombuffer(snapshot.forces, dtype="<f8").reshape(n, 3)
+        if not (np.all(np.isfinite(displacements)) and np.all(np.isfinite(forces))):
+            raise MessageError("snapshot with a non-finite number")
+        if self.record_series:
+            last = self.series.last_time
+            if last is not None and snapshot.time < last:
+                self.series.clear()  # the twin's clock went back: a new trial on this fleet
+            self.series.add(snapshot.time, snapshot.deformation, forces)
+        self.snapshot, self.displacements, self.forces = snapshot, displacements, forces
+
+    def robot_modes(self, now: float) -> np.ndarray:
+        """Mode per robot (``scene.Mode``) at ``now`` [s, the receipt clock]."""
+        layout = self.layout
+        n = layout.size
+        running = np.zeros(n, bool)
+        faulted = np.zeros(n, bool)
+        lost = np.zeros(n, bool)
+        reported = np.zeros(n, bool)
+        phase = self.status.phase if self.status is not None else None
+        index = layout.index if layout.known else {}
+        for robot_id, heard in self.states.items():
+            k = index.get(robot_id)
+            if k is None:
+                continue
+            state = heard.message
+            assert isinstance(state, RobotState)
+            reported[k] = True
+            running[k] = state.running
+            faulted[k] = bool(state.fault)
+            silent = now - heard.at > LOST_AFTER
+            lost[k] = robot_id in self.gone or (silent and phase == "running")
+            if silent and not lost[k]:
+                running[k] = False
+        for robot_id in self.gone:
+            if (k := index.get(robot_id)) is not None:
+                lost[k] = reported[k] = True
+        return scene.modes(running, faulted, lost, reported, phase)
