@@ -1,0 +1,337 @@
+"""The viewer's pure parts: layout, strain colours, robot modes, the fleet state, the series,
+the replay clock, frames and panel text; a replay read back from a recording; and a static
+check that no viewer module can publish, query or declare anything others could call."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cohesive.protocols import keys
+from cohesive.protocols.messages import Health, RobotState, Snapshot, TwinStatus, encode
+from cohesive.protocols.scenario import load_scenario
+from cohesive.viewer import scene
+from cohesive.viewer.fleet import LOST_AFTER, FleetState
+from cohesive.viewer.frame import Options, compose
+from cohesive.viewer.panels import HEALTH_ROWS, health_markdown, status_markdown
+from cohesive.viewer.playback import Playback
+from cohesive.viewer.recording import Recording
+from cohesive.viewer.replay import Replay
+from cohesive.viewer.scene import Mode, layout_of, row_layout
+from cohesive.viewer.series import Series
+
+PAPER = "scenarios/paper.toml"
+VIEWER = Path(__file__).resolve().parent.parent / "viewer" / "src" / "cohesive" / "viewer"
+F = "t"
+
+
+def state(robot: str, step: int = 0, running: bool = True, fault: str = "") -> RobotState:
+    zero = (0.0, 0.0, 0.0)
+    return RobotState(
+        robot=robot,
+        step=step,
+        time=0.0,
+        position=zero,
+        origin=zero,
+        force=zero,
+        velocity=zero,
+        command_time=0.0,
+        hold_after=0.03,
+        law="dsr",
+        running=running,
+        fault=fault,
+    )
+
+
+def health(robot: str, jitter: float, fault: str = "") -> Health:
+    return Health(
+        robot=robot,
+        steps=10,
+        period_mean_ms=30.0,
+        jitter_p50_ms=jitter / 2,
+        jitter_p99_ms=jitter,
+        overruns=1,
+        sensing_age_p99_ms=2.5,
+        dropped={},
+        fault=fault,
+    )
+
+
+def snapshot(n: int, step: int, displacement: np.ndarray | None = None) -> Snapshot:
+    positions = np.zeros((n, 3)) if displacement is None else displacement
+    forces = np.tile([0.0, 0.1 * (step + 1), 0.0], (n, 1))
+    return Snapshot(
+        step=step,
+        time=0.03 * step,
+        positions=positions.astype("<f8").tobytes(),
+        forces=forces.astype("<f8").tobytes(),
+        deformation=0.001 * step,
+        source=(0.0, 0.1, 0.0),
+    )
+
+
+def status(phase: str = "running") -> TwinStatus:
+    return TwinStatus(phase=phase, agents=["r1", "r2"], virtual=["r3", "r4"], steps=0)  # type: ignore[arg-type]
+
+
+# --- layout, strain, modes --------------------------------------------------------------
+
+
+def test_the_paper_layout_has_its_homes_springs_and_leader() -> None:
+    layout = layout_of(load_scenario(PAPER))
+    assert layout.ids == ["r1", "r2", "r3", "r4"]
+    assert layout.springs.tolist() == [[0, 1], [1, 2], [2, 3]]
+    assert np.allclose(layout.rest, 0.3)
+    assert layout.leaders.tolist() == [True, False, False, False]
+    assert layout.spacing == pytest.approx(0.3)
+    row = row_layout(3)
+    assert not row.known
+    assert row.homes[:, 0].tolist() == [0.0, 0.3, 0.6]
+    assert row.springs.shape == (0, 2)
+
+
+def test_strain_is_red_when_stretched_blue_when_compressed_grey_at_rest() -> None:
+    layout = layout_of(load_scenario(PAPER))
+    positions = layout.homes.copy()
+    positions[1, 0] += 0.03  # r1–r2 10 % longer, r2–r3 10 % shorter
+    strain = scene.strain(layout, positions)
+    assert strain == pytest.approx([0.1, -0.1, 0.0])
+    colours = scene.strain_colours(strain, full=0.05)
+    stretched, compressed, rest = colours.tolist()
+    assert stretched[0] > 200 > stretched[2]
+    assert compressed[2] > 200 > compressed[0]
+    assert rest == [200, 200, 200]
+
+
+def test_agents_show_their_own_mode_and_virtual_robots_the_twins_phase() -> None:
+    layout = layout_of(load_scenario(PAPER))
+    fleet = FleetState(layout)
+    fleet.receive(keys.twin(F, "status"), encode(status("running")), 10.0)
+    fleet.receive(keys.robot_state(F, "r1"), encode(state("r1")), 10.0)
+    fleet.receive(keys.robot_state(F, "r2"), encode(state("r2", fault="stale force")), 10.0)
+    assert fleet.robot_modes(10.1).tolist() == [
+        Mode.RUNNING,
+        Mode.FAULT,
+        Mode.RUNNING,
+        Mode.RUNNING,
+    ]
+    silent = 10.0 + LOST_AFTER + 0.1
+    assert fleet.robot_modes(silent).tolist()[:2] == [Mode.LOST, Mode.LOST]
+    fleet.receive(keys.twin(F, "status"), encode(status("done")), silent)
+    quiet = [Mode.STOPPED, Mode.FAULT, Mode.STOPPED, Mode.STOPPED]  # a fault is its last word
+    assert fleet.robot_modes(silent).tolist() == quiet
+    fleet.presence("r1", up=False)
+    assert fleet.robot_modes(silent)[0] == Mode.LOST
+    fleet.presence("r1", up=True)
+    fleet.receive(keys.twin(F, "status"), encode(status("failed")), silent)
+    assert fleet.robot_modes(silent).tolist()[2:] == [Mode.FAULT, Mode.FAULT]
+
+
+def test_malformed_and_misaddressed_messages_are_dropped() -> None:
+    fleet = FleetState(layout_of(load_scenario(PAPER)))
+    fleet.receive(keys.robot_state(F, "r1"), b"\x00junk", 1.0)
+    fleet.receive(keys.robot_state(F, "r2"), encode(state("r1")), 1.0)  # r1's state on r2's key
+    fleet.receive(keys.twin(F, "snapshot"), encode(snapshot(3, 0)), 1.0)  # 3 robots, not 4
+    fleet.receive(keys.twin(F, "tick"), b"", 1.0)  # not shown, not decoded
+    assert (fleet.received, fleet.dropped) == (4, 3)
+    assert fleet.states == {}
+    assert fleet.snapshot is None
+
+
+def test_without_a_scenario_the_row_grows_to_the_snapshots() -> None:
+    fleet = FleetState(row_layout(0))
+    fleet.receive(keys.twin(F, "snapshot"), encode(snapshot(5, 0)), 1.0)
+    assert fleet.layout.size == 5
+    assert fleet.dropped == 0
+    assert fleet.displacements is not None
+    assert fleet.displacements.shape == (5, 3)
+
+
+# --- series and playback ----------------------------------------------------------------
+
+
+def test_the_series_is_cut_at_a_time_and_thinned_keeping_the_last_row() -> None:
+    series = Series()
+    for step in range(2000):
+        series.add(0.03 * step, 0.001 * step, np.array([[3.0, 4.0, 0.0], [0.0, 0.0, 0.0]]))
+    rows = series.until(0.03 * 1499, points=100)
+    assert len(rows) <= 100
+    assert rows[-1, 0] == pytest.approx(0.03 * 1499)
+    assert rows[-1, 2:].tolist() == [5.0, 2.5]  # max and mean ‖f‖
+    assert len(series.until(-1.0, 100)) == 0
+
+
+def test_playback_plays_pauses_seeks_and_stops_at_the_end() -> None:
+    wall = [100.0]
+    playback = Playback((0.0, 3.0), clock=lambda: wall[0])
+    wall[0] += 1.0
+    assert playback.state() == (1.0, True, 1.0)
+    playback.set_speed(2.0)
+    wall[0] += 0.5
+    assert playback.state()[0] == pytest.approx(2.0)
+    playback.pause()
+    wall[0] += 5.0
+    assert playback.state() == (2.0, False, 2.0)
+    seeks = playback.seeks
+    playback.seek(-4.0)
+    assert playback.state()[0] == 0.0
+    assert playback.seeks == seeks + 1
+    playback.play()
+    wall[0] += 10.0
+    assert playback.state() == (3.0, False, 2.0)  # held at the end
+    playback.play()  # from the start again
+    assert playback.state()[:2] == (0.0, True)
+    with pytest.raises(ValueError, match="speed"):
+        playback.set_speed(0.0)
+
+
+# --- frames and panels ------------------------------------------------------------------
+
+
+def test_a_frame_places_robots_at_home_plus_displacement_with_arrows_on_request() -> None:
+    layout = layout_of(load_scenario(PAPER))
+    fleet = FleetState(layout)
+    moved = np.tile([0.0, 0.2, 0.0], (4, 1))
+    fleet.receive(keys.twin(F, "snapshot"), encode(snapshot(4, 1, moved)), 1.0)
+    options = Options()
+    frame = compose(fleet, 1.0, options)
+    assert np.allclose(frame.positions, layout.homes + moved)
+    assert frame.segments.shape == (3, 2, 3)
+    assert frame.segment_colours.shape == (3, 2, 3)
+    assert frame.arrows is None
+    assert np.allclose(frame.sources, [[0.0, 0.1, 0.0]])  # r1's home + y_d
+    assert frame.leaders.shape == (1, 3)
+    options.forces = True
+    frame = compose(fleet, 1.0, options)
+    assert frame.arrows is not None
+    lengths = np.linalg.norm(frame.arrows[:, 1] - frame.arrows[:, 0], axis=1)
+    assert lengths.max() == pytest.approx(0.5 * 0.3)
+    assert frame.arrow_scale == pytest.approx(0.15 / 0.2)
+
+
+def test_the_panels_give_the_phase_the_counts_and_the_worst_robots_first() -> None:
+    scenario_layout = layout_of(load_scenario(PAPER))
+    fleet = FleetState(scenario_layout)
+    fleet.receive(keys.twin(F, "status"), encode(status("running")), 1.0)
+    fleet.receive(keys.twin(F, "snapshot"), encode(snapshot(4, 7)), 1.0)
+    fleet.receive(keys.robot_state(F, "r1"), encode(state("r1")), 1.0)
+    fleet.receive(keys.robot_state(F, "r2"), encode(state("r2", fault="stale force")), 1.0)
+    fleet.receive(keys.robot_health(F, "r1"), encode(health("r1", 0.9)), 1.0)
+    modes = fleet.robot_modes(1.0)
+    text = status_markdown(fleet, modes, "paper")
+    assert "phase **running**" in text
+    assert "step 7" in text
+    assert "**4 robots**: 3 running, 0 stopped, 1 fault, 0 lost" in text
+    assert "leaders: r1" in text
+    table = health_markdown(fleet, modes, 1.5).splitlines()
+    assert table[2].startswith("| r2 | fault | 0.5 |")
+    assert table[2].endswith("stale force |")
+    assert table[3].startswith("| r1 | running | 0.5 | 0.90 | 2.50 | 1 |")
+
+    many = FleetState(row_layout(0))
+    for k in range(HEALTH_ROWS + 5):
+        many.receive(keys.robot_health(F, f"a{k}"), encode(health(f"a{k}", float(k))), 1.0)
+    rows = health_markdown(many, many.robot_modes(1.0), 1.0).splitlines()
+    assert rows[2].startswith(f"| a{HEALTH_ROWS + 4} |")  # the worst jitter first
+    assert rows[-1] == "… and 5 more reporting robots"
+
+
+# --- replay -----------------------------------------------------------------------------
+
+
+def test_a_replay_follows_the_clock_and_a_seek_rebuilds_the_state(tmp_path: Path) -> None:
+    path = tmp_path / "r.mcap"
+    text = Path(PAPER).read_text(encoding="utf-8")
+    with path.open("xb") as output:
+        recording = Recording(output, {"cohesive": {"fleet": F}, "scenario": {"text": text}})
+        second = 1_000_000_000
+        recording.write(keys.twin(F, "status"), encode(status("ready")), second, second)
+        for step in range(100):
+            at = 2 * second + step * second // 10  # 10 steps per second of log time
+            recording.write(keys.twin(F, "snapshot"), encode(snapshot(4, step)), at, at)
+            recording.write(keys.robot_state(F, "r1"), encode(state("r1", step)), at, at)
+            if step == 1:
+                recording.write(keys.twin(F, "status"), encode(status("running")), at, at)
+        end = 2 * second + 100 * second // 10
+        recording.write(keys.twin(F, "status"), encode(status("done")), end, end)
+        recording.finish()
+    wall = [0.0]
+    with Replay(path) as replay:
+        assert replay.fleet_name == F
+        assert replay.layout.ids == ["r1", "r2", "r3", "r4"]
+        assert replay.span == (0.0, pytest.approx(2.97))
+        playback = Playback(replay.span, clock=lambda: wall[0], playing=False)
+        fleet = replay.new_fleet()
+        assert fleet.series.count == 100
+        playback.seek(1.5)  # trial time 1.5 s = step 50
+        replay.pump(fleet, playback)
+        assert fleet.snapshot is not None
+        assert fleet.snapshot.step == 50
+        assert fleet.status is not None
+        assert fleet.status.phase == "running"
+        playback.play()
+        wall[0] += 0.3
+        replay.pump(fleet, playback)
+        assert fleet.snapshot.step == 60
+        heard = fleet.states["r1"].message
+        assert isinstance(heard, RobotState)
+        assert heard.step == 60
+        playback.seek(0.0)
+        replay.pump(fleet, playback)
+        assert fleet.snapshot.step == 0
+        assert fleet.status.phase == "ready"
+        playback.seek(100.0)
+        now = replay.pump(fleet, playback)
+        assert fleet.snapshot.step == 99
+        assert fleet.status.phase == "done"
+        assert now == pytest.approx(end / 1e9)
+
+
+# --- observation only -------------------------------------------------------------------
+
+FORBIDDEN = {
+    "put",
+    "get",
+    "delete",
+    "declare_publisher",
+    "declare_querier",
+    "declare_queryable",
+    "declare_token",
+    "declare_keyexpr",
+    "reply",
+    "reply_err",
+}
+"""Calls through which a Zenoh session publishes, queries, answers or announces itself."""
+NETWORKED = ("live.py", "commands/view.py")
+"""The viewer's only modules that hold a Zenoh session."""
+
+
+def _attribute_calls(module: Path) -> set[str]:
+    tree = ast.parse(module.read_text(encoding="utf-8"))
+    return {
+        node.func.attr
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+    }
+
+
+@pytest.mark.parametrize("module", NETWORKED)
+def test_the_networked_viewer_modules_never_publish_query_or_declare_callables(
+    module: str,
+) -> None:
+    bad = _attribute_calls(VIEWER / module) & FORBIDDEN
+    assert not bad, f"{module} calls {sorted(bad)}"
+
+
+def test_no_other_viewer_module_touches_the_network() -> None:
+    recorder = {"recorder.py", "commands/record.py"}  # subscribe only; checked by their tests
+    for module in sorted(VIEWER.rglob("*.py")):
+        name = module.relative_to(VIEWER).as_posix()
+        if name in NETWORKED or name in recorder:
+            continue
+        text = module.read_text(encoding="utf-8")
+        assert "zenoh" not in text, name
+        assert "open_session" not in text, name
