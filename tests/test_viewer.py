@@ -93,17 +93,19 @@ def test_the_paper_layout_has_its_homes_springs_and_leader() -> None:
     assert row.springs.shape == (0, 2)
 
 
-def test_strain_is_red_when_stretched_blue_when_compressed_grey_at_rest() -> None:
+def test_strain_is_red_when_extended_blue_when_shortened_grey_at_rest() -> None:
     layout = layout_of(load_scenario(PAPER))
-    positions = layout.homes.copy()
-    positions[1, 0] += 0.03  # r1–r2 10 % longer, r2–r3 10 % shorter
-    strain = scene.strain(layout, positions)
-    assert strain == pytest.approx([0.1, -0.1, 0.0])
+    moved = np.zeros((4, 3))
+    moved[1, 0] = 0.03  # r1–r2 10 % longer, r2–r3 10 % shorter
+    moved[3, 1] = 0.003  # r3–r4 sheared by 1 %
+    strain = scene.strain(layout, moved)
+    assert strain == pytest.approx([0.1, -0.1, 0.01])
     colours = scene.strain_colours(strain, full=0.05)
-    stretched, compressed, rest = colours.tolist()
-    assert stretched[0] > 200 > stretched[2]
-    assert compressed[2] > 200 > compressed[0]
-    assert rest == [200, 200, 200]
+    stretched, compressed, sheared = colours.tolist()
+    assert stretched == [220, 40, 40]
+    assert compressed == [40, 90, 220]
+    assert sheared[0] > 90 > sheared[1]  # a fifth of the way from dark grey to red
+    assert scene.strain_colours(np.zeros(1), full=0.05).tolist() == [[90, 90, 90]]
 
 
 def test_agents_show_their_own_mode_and_virtual_robots_the_twins_phase() -> None:

@@ -57,7 +57,8 @@ def compose(fleet: FleetState, now: float, options: Options) -> Frame:
     positions = scene.world(layout, fleet.displacements)
     modes = fleet.robot_modes(now)
     colours = scene.MODE_COLOURS[modes]
-    strain = scene.strain(layout, positions)
+    moved = fleet.displacements if fleet.displacements is not None else np.zeros_like(positions)
+    strain = scene.strain(layout, moved)
     segment_colours = np.repeat(scene.strain_colours(strain, options.strain_full)[:, None], 2, 1)
     source = np.array(fleet.snapshot.source if fleet.snapshot else (0.0, 0.0, 0.0))
     arrows, arrow_scale = None, 0.0

@@ -23,9 +23,21 @@ HALO_RADIUS = 1.5
 HALO_COLOUR = (240, 190, 0)
 SOURCE_COLOUR = (240, 190, 0)
 ARROW_COLOUR = (30, 30, 30)
-LINE_THICKNESS = 4.0
+LINE_THICKNESS = 6.0
 """Spring line width [screen pixels]."""
 _IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
+_LEVELS = np.arange(256) / 255.0
+_LINEAR: Bytes = np.round(
+    255.0 * np.where(_LEVELS <= 0.04045, _LEVELS / 12.92, ((_LEVELS + 0.055) / 1.055) ** 2.4)
+).astype(np.uint8)
+"""sRGB byte → linear byte: viser's renderer takes colours as linear and encodes them to sRGB
+for the screen, so a colour meant as sRGB passes through this table to be shown as meant."""
+
+
+def shown_as(colours: Bytes) -> Bytes:
+    """The bytes to give viser so that ``colours`` (sRGB) appear on screen."""
+    linear: Bytes = _LINEAR[colours]
+    return linear
 
 
 def icosphere() -> tuple[Floats, np.ndarray]:
@@ -92,7 +104,7 @@ class SceneView:
                 faces,
                 _quaternions(leaders),
                 homes[layout.leaders],
-                batched_colors=HALO_COLOUR,
+                batched_colors=shown_as(np.array(HALO_COLOUR, np.uint8)),
                 wireframe=True,
                 cast_shadow=False,
             )
@@ -109,7 +121,7 @@ class SceneView:
         self.sources = scene.add_point_cloud(
             "/source",
             np.zeros((max(leaders, 1), 3), np.float32),
-            SOURCE_COLOUR,
+            shown_as(np.array(SOURCE_COLOUR, np.uint8)),
             point_size=radius,
             point_shape="diamond",
             precision="float32",
@@ -142,12 +154,12 @@ class SceneView:
         """Push ``frame``: only arrays that changed go to the browser."""
         with self._server.atomic():
             self.robots.batched_positions = frame.positions.astype(np.float32)
-            self.robots.batched_colors = frame.colours
+            self.robots.batched_colors = shown_as(frame.colours)
             if self.halos is not None:
                 self.halos.batched_positions = frame.leaders.astype(np.float32)
             if self.springs is not None:
                 self.springs.points = frame.segments.astype(np.float32)
-                self.springs.colors = frame.segment_colours
+                self.springs.colors = shown_as(frame.segment_colours)
             self.sources.points = frame.sources.astype(np.float32)
             self._show_arrows(frame.arrows)
 
@@ -157,7 +169,7 @@ class SceneView:
                 self.arrows.visible = False
             return
         if self.arrows is None:
-            colours: Bytes = np.broadcast_to(np.array(ARROW_COLOUR, np.uint8), arrows.shape)
+            colours = np.broadcast_to(shown_as(np.array(ARROW_COLOUR, np.uint8)), arrows.shape)
             self.arrows = self._server.scene.add_arrows(
                 "/forces",
                 arrows,

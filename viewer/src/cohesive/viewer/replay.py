@@ -99,7 +99,9 @@ class Replay:
                 f"--scenario: {self.layout.size} robots, but {path} has snapshots of {n}"
             )
         self._trial = np.array(trial)
-        self._logged = np.array(logged, dtype=np.float64)
+        self._first = logged[0]
+        self._offsets = np.array([t - self._first for t in logged], dtype=np.float64)
+        """Log times after the first snapshot's [ns]: exact in float64, unlike epoch times."""
         stats = summary.statistics
         self._end = stats.message_end_time if stats is not None else logged[-1]
         self.span = (float(trial[0]), float(trial[-1]))
@@ -117,7 +119,7 @@ class Replay:
         """The log time [ns] of trial time ``position`` [s]; the file's end at the span's end."""
         if position >= self.span[1]:
             return int(self._end)
-        return int(np.interp(position, self._trial, self._logged))
+        return self._first + round(float(np.interp(position, self._trial, self._offsets)))
 
     def pump(self, fleet: FleetState, playback: Playback) -> float:
         """Hand ``fleet`` every message up to the playback position; returns the log time

@@ -112,22 +112,26 @@ def world(layout: Layout, displacements: Floats | None) -> Floats:
     return layout.homes if displacements is None else layout.homes + displacements
 
 
-def strain(layout: Layout, positions: Floats) -> Floats:
-    """Each spring's stretch relative to its rest length (0.01 = 1 % longer; negative when
-    compressed), from world positions [m]."""
+def strain(layout: Layout, displacements: Floats) -> Floats:
+    """Each spring's extension in the object model relative to its rest length: the norm of
+    the two ends' displacement difference (what the spring's force is proportional to) over
+    the rest length, negative when it shortens the spring (0.01 = 1 %). Displacements [m]."""
     a, b = layout.springs[:, 0], layout.springs[:, 1]
-    length: Floats = np.linalg.norm(positions[b] - positions[a], axis=1)
-    stretch: Floats = (length - layout.rest) / np.maximum(layout.rest, MIN_REST)
-    return stretch
+    extension = displacements[b] - displacements[a]
+    axis = layout.homes[b] - layout.homes[a]
+    size: Floats = np.linalg.norm(extension, axis=1)
+    shortens = np.einsum("ij,ij->i", extension, axis) < 0
+    signed: Floats = np.where(shortens, -size, size) / np.maximum(layout.rest, MIN_REST)
+    return signed
 
 
 _COMPRESSED = np.array([40.0, 90.0, 220.0])
-_NEUTRAL = np.array([200.0, 200.0, 200.0])
+_NEUTRAL = np.array([90.0, 90.0, 90.0])
 _STRETCHED = np.array([220.0, 40.0, 40.0])
 
 
 def strain_colours(values: Floats, full: float) -> Bytes:
-    """RGB per spring: grey at rest, red when stretched and blue when compressed, saturating at
+    """RGB per spring: dark grey at rest, red when stretched and blue when compressed, saturating at
     ``full`` (a fraction, e.g. 0.05 for 5 %)."""
     t = np.clip(values / max(full, 1e-12), -1.0, 1.0)[:, None]
     far = np.where(t > 0, _STRETCHED, _COMPRESSED)
