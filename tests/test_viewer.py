@@ -7,6 +7,7 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -14,7 +15,7 @@ from cohesive.protocols import keys
 from cohesive.protocols.messages import Health, RobotState, Snapshot, TwinStatus, encode
 from cohesive.protocols.scenario import load_scenario
 from cohesive.viewer import scene
-from cohesive.viewer.fleet import LOST_AFTER, FleetState
+from cohesive.viewer.fleet import LOST_AFTER, FleetState, RobotStatus
 from cohesive.viewer.frame import Options, compose
 from cohesive.viewer.panels import HEALTH_ROWS, health_markdown, status_markdown
 from cohesive.viewer.playback import Playback
@@ -138,7 +139,9 @@ def test_malformed_and_misaddressed_messages_are_dropped() -> None:
     fleet.receive(keys.robot_state(F, "r2"), encode(state("r1")), 1.0)  # r1's state on r2's key
     fleet.receive(keys.twin(F, "snapshot"), encode(snapshot(3, 0)), 1.0)  # 3 robots, not 4
     fleet.receive(keys.twin(F, "tick"), b"", 1.0)  # not shown, not decoded
-    assert (fleet.received, fleet.dropped) == (4, 3)
+    future = msgspec.structs.replace(state("r3"), v=2)
+    fleet.receive(keys.robot_state(F, "r3"), encode(future), 1.0)  # another protocol version
+    assert (fleet.received, fleet.dropped) == (5, 4)
     assert fleet.states == {}
     assert fleet.snapshot is None
 
@@ -279,7 +282,7 @@ def test_a_replay_follows_the_clock_and_a_seek_rebuilds_the_state(tmp_path: Path
         replay.pump(fleet, playback)
         assert fleet.snapshot.step == 60
         heard = fleet.states["r1"].message
-        assert isinstance(heard, RobotState)
+        assert isinstance(heard, RobotStatus)
         assert heard.step == 60
         playback.seek(0.0)
         replay.pump(fleet, playback)

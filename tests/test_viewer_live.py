@@ -52,6 +52,11 @@ class Spy:
         with self.lock:
             self.samples[str(sample.key_expr)] += 1
 
+    def count(self, key: str) -> int:
+        """Samples seen on ``key`` so far."""
+        with self.lock:
+            return self.samples[key]
+
     def _on_query(self, query: zenoh.Query) -> None:
         payload = query.payload.to_bytes() if query.payload is not None else b""
         kind = decode(payload, Command).kind if payload else "(no payload)"
@@ -107,6 +112,10 @@ def test_the_viewer_follows_a_lockstep_trial_and_never_publishes_or_queries() ->
             spy, viewer = launcher.spy, launcher.viewer
             assert spy is not None
             assert viewer is not None
+            deadline = time.monotonic() + TIMEOUT
+            while spy.count(keys.twin(FLEET, "snapshot")) < steps + 1:  # the spy is a hop behind
+                assert time.monotonic() < deadline, "the spy missed snapshots"
+                time.sleep(0.02)  # polling interval, bounded by TIMEOUT
             with spy.lock:
                 queries = Counter(spy.queries)
                 samples = dict(spy.samples)

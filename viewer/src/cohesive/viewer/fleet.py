@@ -1,21 +1,26 @@
 """The network state as the viewer knows it, built from the messages of one fleet.
 
 Live and replay feed it the same way: a key, its payload and when it arrived. It decodes and
-validates every payload (``messages.decode``); what is malformed, or does not match the layout,
-is counted and dropped. Nothing here touches the network. Not thread-safe: the viewer's loop
-thread owns it.
+validates every payload (``messages.decode``), except robot states, which arrive from every
+robot every update: of those it decodes only the fields it shows (``RobotStatus``), validated
+in type and version, and skips the numbers it never uses. What is malformed, or does not
+match the layout, is counted and dropped. Nothing here touches the network. Not thread-safe:
+the viewer's loop thread owns it.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import msgspec
 import numpy as np
 
 from cohesive.protocols import keys
 from cohesive.protocols.messages import (
+    VERSION,
     Health,
     MessageError,
+    RobotId,
     RobotState,
     Snapshot,
     TwinStatus,
@@ -24,6 +29,32 @@ from cohesive.protocols.messages import (
 from cohesive.viewer import scene
 from cohesive.viewer.scene import Floats, Layout
 from cohesive.viewer.series import Series
+
+
+class RobotStatus(msgspec.Struct, frozen=True, kw_only=True):
+    """The fields of a RobotState that the viewer shows (its numbers are left undecoded)."""
+
+    v: int
+    robot: RobotId
+    step: int
+    running: bool
+    fault: str = ""
+
+
+_STATUS = msgspec.msgpack.Decoder(RobotStatus)
+
+
+def robot_status(payload: bytes) -> RobotStatus:
+    """A RobotState payload's status fields; MessageError when they are missing, of the wrong
+    type, or of another protocol version."""
+    try:
+        status = _STATUS.decode(payload)
+    except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+        raise MessageError(f"not a RobotState: {exc}") from None
+    if status.v != VERSION:
+        raise MessageError(f"RobotState version {status.v}, expected {VERSION}")
+    return status
+
 
 LOST_AFTER = 1.0
 """An agent not heard from for this long while the twin runs is shown lost [s]: the link lease."""
@@ -34,7 +65,7 @@ class Heard:
     """The latest of a message and when it arrived [s]."""
 
     at: float
-    message: RobotState | Health
+    message: RobotStatus | Health
 
 
 @dataclass
@@ -76,14 +107,16 @@ class FleetState:
             elif kind is TwinStatus:
                 self.status = decode(payload, TwinStatus)
             elif kind is RobotState:
-                self._robot(self.states, key, decode(payload, RobotState), at)
+                self._robot(self.states, key, robot_status(payload), at)
             elif kind is Health:
                 self._robot(self.health, key, decode(payload, Health), at)
         except MessageError:
             self.dropped += 1
 
     @staticmethod
-    def _robot(latest: dict[str, Heard], key: str, message: RobotState | Health, at: float) -> None:
+    def _robot(
+        latest: dict[str, Heard], key: str, message: RobotStatus | Health, at: float
+    ) -> None:
         if keys.robot_of(key) != message.robot:
             raise MessageError(f"{key} carries robot {message.robot}")
         latest[message.robot] = Heard(at, message)
@@ -134,7 +167,7 @@ class FleetState:
             if k is None:
                 continue
             state = heard.message
-            assert isinstance(state, RobotState)
+            assert isinstance(state, RobotStatus)
             reported[k] = True
             running[k] = state.running
             faulted[k] = bool(state.fault)

@@ -9,8 +9,8 @@ import math
 
 import numpy as np
 
-from cohesive.protocols.messages import Health, RobotState
-from cohesive.viewer.fleet import FleetState
+from cohesive.protocols.messages import Health
+from cohesive.viewer.fleet import FleetState, RobotStatus
 from cohesive.viewer.scene import Mode
 
 HEALTH_ROWS = 12
@@ -73,7 +73,7 @@ def health_markdown(fleet: FleetState, modes: np.ndarray, now: float) -> str:
         report = health.message if health is not None else None
         assert report is None or isinstance(report, Health)
         own = state.message if state is not None else None
-        assert own is None or isinstance(own, RobotState)
+        assert own is None or isinstance(own, RobotStatus)
         fault = (own.fault if own else "") or (report.fault if report else "")
         jitter = report.jitter_p99_ms if report else math.nan
         age = report.sensing_age_p99_ms if report else math.nan
