@@ -5,16 +5,20 @@ check that no viewer module can publish, query or declare anything others could 
 from __future__ import annotations
 
 import ast
+import contextlib
+import io
 from pathlib import Path
 
 import msgspec
 import numpy as np
 import pytest
+import viser
 
 from cohesive.protocols import keys
 from cohesive.protocols.messages import Health, RobotState, Snapshot, TwinStatus, encode
 from cohesive.protocols.scenario import load_scenario
 from cohesive.viewer import scene
+from cohesive.viewer.app import Viewer
 from cohesive.viewer.fleet import LOST_AFTER, FleetState, RobotStatus
 from cohesive.viewer.frame import Options, compose
 from cohesive.viewer.panels import HEALTH_ROWS, health_markdown, status_markdown
@@ -153,6 +157,27 @@ def test_without_a_scenario_the_row_grows_to_the_snapshots() -> None:
     assert fleet.dropped == 0
     assert fleet.displacements is not None
     assert fleet.displacements.shape == (5, 3)
+
+
+def test_without_a_scenario_the_scene_starts_empty_is_rebuilt_and_draws_arrows() -> None:
+    with contextlib.redirect_stdout(io.StringIO()):  # viser prints a banner
+        server = viser.ViserServer("127.0.0.1", 0, verbose=False)
+    try:
+        fleet = FleetState(row_layout(0))
+        shown = Viewer(server, fleet, "no scenario")
+        shown.show(0.0, panels=True)
+        fleet.receive(keys.twin(F, "snapshot"), encode(snapshot(6, 0)), 1.0)
+        shown.show(1.0, panels=True)
+        assert shown.scene.layout.size == 6
+        assert shown.scene.robots.batched_positions.shape == (6, 3)
+        assert shown.frames == 2
+        shown.options.forces = True  # the GUI checkbox
+        shown.show(1.0, panels=False)
+        assert shown.scene.arrows is not None
+        assert shown.scene.arrows.points.shape == (6, 2, 3)
+    finally:
+        with contextlib.redirect_stdout(io.StringIO()):
+            server.stop()
 
 
 # --- series and playback ----------------------------------------------------------------

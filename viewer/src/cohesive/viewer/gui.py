@@ -45,7 +45,8 @@ class Panels:
         self, server: viser.ViserServer, title: str, options: Options, playback: Playback | None
     ) -> None:
         gui = server.gui
-        gui.configure_theme(control_layout="fixed", control_width="large", show_share_button=False)
+        gui.configure_theme(control_width="large", show_share_button=False)
+        gui.main_panel.dock_right()
         self._title = title
         self._playback = playback
         self.slider: viser.GuiSliderHandle[float] | None = None

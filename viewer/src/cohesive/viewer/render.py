@@ -126,7 +126,7 @@ class SceneView:
             point_shape="diamond",
             precision="float32",
         )
-        low, high = layout.homes.min(axis=0), layout.homes.max(axis=0)
+        low, high = layout.bounds
         size = float(np.max(high - low)) + 4.0 * layout.spacing
         self.ground = scene.add_grid(
             "/ground",
@@ -142,7 +142,7 @@ class SceneView:
 
     def _frame_camera(self, layout: Layout) -> None:
         """Look at the fleet from the side it moves away from, slightly above."""
-        low, high = layout.homes.min(axis=0), layout.homes.max(axis=0)
+        low, high = layout.bounds
         centre = (low + high) / 2.0
         extent = max(float(np.max(high - low)), layout.spacing * 2.0)
         camera = self._server.initial_camera
@@ -169,11 +169,10 @@ class SceneView:
                 self.arrows.visible = False
             return
         if self.arrows is None:
-            colours = np.broadcast_to(shown_as(np.array(ARROW_COLOUR, np.uint8)), arrows.shape)
             self.arrows = self._server.scene.add_arrows(
                 "/forces",
                 arrows,
-                np.ascontiguousarray(colours),
+                shown_as(np.array(ARROW_COLOUR, np.uint8)),
                 shaft_radius=self._arrow_radius,
                 head_radius=2.0 * self._arrow_radius,
                 head_length=4.0 * self._arrow_radius,

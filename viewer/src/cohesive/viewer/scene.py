@@ -78,6 +78,13 @@ class Layout:
         long_enough = self.rest[self.rest >= MIN_REST]
         return float(np.median(long_enough)) if long_enough.size else ROW_SPACING
 
+    @property
+    def bounds(self) -> tuple[Floats, Floats]:
+        """Lowest and highest home per axis [m]; both the origin when there are no robots."""
+        if not self.size:
+            return np.zeros(3), np.zeros(3)
+        return self.homes.min(axis=0), self.homes.max(axis=0)
+
     @cached_property
     def index(self) -> dict[str, int]:
         """Robot id → row in every per-robot array."""
