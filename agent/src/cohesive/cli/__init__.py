@@ -33,6 +33,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("cohesive.viewer.commands.demo", "the paper's trial live: both laws, viewer, table"),
     "record": ("cohesive.viewer.commands.record", "record a fleet's messages to MCAP (or salvage)"),
     "report": ("cohesive.viewer.commands.report", "metrics, Table I and figures from recordings"),
+    "view": ("cohesive.viewer.commands.view", "watch a fleet live in the browser, or a recording"),
 }
 """Subcommand name → (module with add_arguments/run, one-line summary)."""
 
