@@ -1,6 +1,6 @@
-"""`cohesive up --record` writes the whole trial, and a foxglove.SceneUpdate channel at about
-10 Hz whose every message fits its JSON Schema and shows the robots where the snapshots put
-them, and the object between them."""
+"""`cohesive up --record` writes the whole trial, whose `cohesive report` equals `cohesive sim`,
+and a foxglove.SceneUpdate channel at about 10 Hz whose every message fits its JSON Schema and
+shows the robots where the snapshots put them, and the object between them."""
 
 from __future__ import annotations
 
@@ -22,8 +22,10 @@ from tests.runtime import free_endpoint
 PAPER = load_scenario("scenarios/paper.toml")
 
 
-def test_a_recorded_trial_opens_in_foxglove_with_robots_and_object(tmp_path: Path) -> None:
-    out = tmp_path / "trial.mcap"
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 3 s lockstep trial of the paper, recorded by `cohesive up --record`."""
+    out = tmp_path_factory.mktemp("up-record") / "trial.mcap"
     done = subprocess.run(
         [sys.executable, "-m", "cohesive.cli", "up", "scenarios/paper.toml", "--clock",
          "lockstep", "--duration", "3", "--record", str(out), "--json", "--listen",
@@ -32,6 +34,30 @@ def test_a_recorded_trial_opens_in_foxglove_with_robots_and_object(tmp_path: Pat
     )  # fmt: skip
     assert done.returncode == 0, done.stderr
     assert "no gaps in the publishers' counts" in done.stderr
+    return out
+
+
+def _cohesive_json(*args: str) -> dict[str, float]:
+    done = subprocess.run(
+        [sys.executable, "-m", "cohesive.cli", *args, "--json"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    result: dict[str, float] = json.loads(done.stdout)
+    return result
+
+
+def test_the_report_of_a_recorded_lockstep_trial_equals_the_simulator(
+    recorded: Path, tmp_path: Path
+) -> None:
+    report = _cohesive_json("report", str(recorded), "--out", str(tmp_path))
+    sim = _cohesive_json("sim", "scenarios/paper.toml", "--duration", "3")
+    for key in ("max_deformation_m", "max_force_n"):
+        assert report[key] == pytest.approx(sim[key], rel=1e-9), key
+
+
+def test_a_recorded_trial_opens_in_foxglove_with_robots_and_object(recorded: Path) -> None:
+    out = recorded
     with out.open("rb") as handle:
         reader = make_reader(handle)
         summary = reader.get_summary()
