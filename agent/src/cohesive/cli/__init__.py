@@ -30,7 +30,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "emulate": ("cohesive.twin.commands.emulate", "emulate robots' hardware on serial ports"),
     "calibrate": ("cohesive.twin.commands.calibrate", "measure the stiffnesses (paper IV-A)"),
     "trials": ("cohesive.twin.commands.trials", "repeat emulated trials of both laws (mean ± std)"),
-    "demo": ("cohesive.viewer.commands.demo", "the paper's trial live: both laws, viewer, table"),
+    "demo": ("cohesive.twin.commands.demo", "the paper's trial live: both laws, viewer, table"),
     "record": ("cohesive.viewer.commands.record", "record a fleet's messages to MCAP (or salvage)"),
     "report": ("cohesive.viewer.commands.report", "metrics, Table I and figures from recordings"),
     "view": ("cohesive.viewer.commands.view", "watch a fleet live in the browser, or a recording"),

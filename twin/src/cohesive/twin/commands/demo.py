@@ -3,8 +3,10 @@ watched in the browser and recorded, then Table I from the two recordings.
 
 It hosts a Zenoh router for the whole demo, starts the viewer (its URL is printed first), runs
 the baseline law and then the cohesive DSR law, each with the recorder on, and prints the
-comparison of the two recordings with `cohesive report`. No hardware is needed. The recordings
-and the report's figures stay in --out; `cohesive view --replay DIR/dsr.mcap` plays one again.
+comparison of the two recordings with `cohesive report`. The viewer, recorder and report are
+the viewer package's commands, run as processes: they observe, the demo drives. No hardware is
+needed. The recordings and the report's figures stay in --out; `cohesive view --replay
+DIR/dsr.mcap` plays one again.
 Ctrl-C ends every process.
 
 examples:
@@ -15,6 +17,7 @@ examples:
 from __future__ import annotations
 
 import argparse
+import subprocess
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -55,7 +58,6 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     from cohesive.twin.commands.up import status_line
     from cohesive.twin.launcher import VIEWER_READY, Child, LaunchError, Plan, wait_for_line
     from cohesive.twin.law_check import load_network
-    from cohesive.viewer.commands import report
 
     if args.duration <= 0:
         raise UserError(f"--duration: {args.duration:g} s; give a positive number of seconds")
@@ -104,14 +106,15 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             viewer.end()
     if code:
         return code
-    namespace = argparse.Namespace(
-        file=str(recordings["baseline"]),
-        second=str(recordings["dsr"]),
-        out=str(folder / "report"),
-        json=False,
-    )
-    out.write("\n")
-    report.run(namespace, out)
+    compared = subprocess.run(
+        [sys.executable, "-m", "cohesive.cli", "report", str(recordings["baseline"]),
+         str(recordings["dsr"]), "--out", str(folder / "report")],
+        capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    out.write("\n" + compared.stdout)
+    if compared.returncode:
+        print(compared.stderr, end="", file=sys.stderr)
+        return compared.returncode
     out.write(f"\nreplay: cohesive view --replay {recordings['dsr']}\n")
     return 0
 
