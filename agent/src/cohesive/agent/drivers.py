@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from types import TracebackType
-from typing import Protocol
+from typing import Protocol, Self
 
 import numpy as np
 import numpy.typing as npt
@@ -93,7 +93,31 @@ class HeldForce:
         return None if value is None else (value, 0.0)
 
 
-class SimDriver:
+class ConnectedOnEnter:
+    """``with driver:`` connects on entry and closes on exit; drivers inherit it."""
+
+    def connect(self) -> None:
+        """Open the link."""
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Stop and release the link."""
+        raise NotImplementedError
+
+    def __enter__(self) -> Self:
+        self.connect()
+        return self
+
+    def __exit__(
+        self,
+        kind: type[BaseException] | None,
+        error: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+class SimDriver(ConnectedOnEnter):
     """A soft robot: an ideal actuator that moves at the commanded velocity for the commanded
     duration and then holds, and a force sensor fed by ``forces``. Optional ``max_speed`` [m/s]
     clamps the speed as a real velocity loop would. Call it from the loop's thread only."""
@@ -146,15 +170,3 @@ class SimDriver:
     def close(self) -> None:
         """Stop; there is no link to release."""
         self.stop()
-
-    def __enter__(self) -> SimDriver:
-        self.connect()
-        return self
-
-    def __exit__(
-        self,
-        kind: type[BaseException] | None,
-        error: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()

@@ -18,13 +18,12 @@ import contextlib
 import threading
 from collections import Counter
 from dataclasses import dataclass
-from types import TracebackType
 
 import numpy as np
 import serial
 
 from cohesive.agent.clock import Clock
-from cohesive.agent.drivers import Array, ForceSource, Reading
+from cohesive.agent.drivers import Array, ConnectedOnEnter, ForceSource, Reading
 from cohesive.protocols.errors import UserError
 from cohesive.protocols.serial_link import (
     Capabilities,
@@ -107,7 +106,7 @@ class _SampleClock:
         return mcu + self._offset
 
 
-class SerialDriver:
+class SerialDriver(ConnectedOnEnter):
     """A robot on a serial link. ``coupling`` adds emulated forces from springs to virtual
     robots (mixed trials). Malformed frames are counted in ``dropped["serial"]``."""
 
@@ -310,15 +309,3 @@ class SerialDriver:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join()
-
-    def __enter__(self) -> SerialDriver:
-        self.connect()
-        return self
-
-    def __exit__(
-        self,
-        kind: type[BaseException] | None,
-        error: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()

@@ -45,7 +45,7 @@ EMULATOR_READY = "ready"
 """The line ``cohesive emulate`` prints once its ports are up."""
 RECORDER_READY = "cohesive record: recording"
 """How ``cohesive record`` starts the line it prints once subscribed."""
-VIEWER_READY = "cohesive view: serving "
+VIEWER_READY = "cohesive view: serving"
 """How ``cohesive view`` starts the line with its URL."""
 STARTUP_TIMEOUT = 30.0
 """Seconds for every child to come up (16 agents importing numpy on 2 cores take a while)."""
@@ -148,14 +148,15 @@ class Child:
 
 
 def wait_for_line(child: Child, ready: str) -> str:
-    """The first line of ``child``'s log starting with ``ready``, waiting up to
-    STARTUP_TIMEOUT; LaunchError when the child exits first or the time runs out."""
+    """What follows ``ready`` on the first line of ``child``'s log that is ``ready`` or starts
+    with it and a space, waiting up to STARTUP_TIMEOUT; LaunchError when the child exits first
+    or the time runs out."""
     deadline = time.monotonic() + STARTUP_TIMEOUT
     while True:
         lines = child.log.read_text(encoding="utf-8", errors="replace").split("\n")
-        found = next((line for line in lines if line.startswith(ready)), None)
+        found = next((line for line in lines if f"{line} ".startswith(f"{ready} ")), None)
         if found is not None:
-            return found
+            return found.removeprefix(ready).strip()
         code = child.process.poll()
         if code is not None:
             raise LaunchError(f"the {child.name} exited (code {code}): {child.tail()}")
@@ -443,10 +444,10 @@ class Launcher:
         argv += ["--connect", self.endpoint, "--fleet", self.fleet]
         self.progress("starting the viewer")
         line = self._start_until("viewer", argv, logs, VIEWER_READY)
-        self.announce(f"viewer: {line.removeprefix(VIEWER_READY)}")
+        self.announce(f"viewer: {line}")
 
     def _start_until(self, name: str, argv: list[str], logs: Path, ready: str) -> str:
-        """Start a helper process and wait for its line starting with ``ready`` (returned)."""
+        """Start a helper process, wait for its ``ready`` line, and return the rest of it."""
         child = Child(name, argv, logs)
         self.children.append(child)
         return wait_for_line(child, ready)

@@ -6,6 +6,7 @@ Laplacian K = L + diag(k̂_d) (Eq. 5) has the spectrum that sets stability and s
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -20,6 +21,21 @@ DENSE_SPECTRUM_MAX_ROBOTS = 1000
 """Up to this many robots every eigenvalue is computed; beyond, only λ_min and λ_max."""
 
 Array = npt.NDArray[np.float64]
+
+
+def spring_laplacian(ids: Sequence[str], springs: Iterable[tuple[str, str, float]]) -> sp.csr_array:
+    """L [N/m] over robots ``ids`` (in that order) for springs (a, b, k̂_ab): f = L y."""
+    index = {robot_id: k for k, robot_id in enumerate(ids)}
+    rows: list[int] = []
+    cols: list[int] = []
+    vals: list[float] = []
+    for a_id, b_id, stiffness in springs:
+        a, b = index[a_id], index[b_id]
+        rows += [a, b, a, b]
+        cols += [a, b, b, a]
+        vals += [stiffness, stiffness, -stiffness, -stiffness]
+    n = len(index)
+    return sp.csr_array(sp.coo_array((vals, (rows, cols)), shape=(n, n)))
 
 
 @dataclass(frozen=True)
@@ -58,17 +74,8 @@ class Network:
     def from_scenario(cls, scenario: Scenario) -> Network:
         """Build the object model of a validated scenario."""
         ids = tuple(scenario.robot_ids)
-        index = {robot_id: k for k, robot_id in enumerate(ids)}
-        rows: list[int] = []
-        cols: list[int] = []
-        vals: list[float] = []
-        for spring in scenario.springs:
-            a, b = (index[end] for end in spring.between)
-            rows += [a, b, a, b]
-            cols += [a, b, b, a]
-            vals += [spring.stiffness, spring.stiffness, -spring.stiffness, -spring.stiffness]
-        n = len(ids)
-        laplacian = sp.csr_array(sp.coo_array((vals, (rows, cols)), shape=(n, n)))
+        springs = [(*spring.between, spring.stiffness) for spring in scenario.springs]
+        laplacian = spring_laplacian(ids, springs)
         leader = np.array([robot.leader_stiffness or 0.0 for robot in scenario.robots])
         home = np.array([robot.home for robot in scenario.robots], dtype=np.float64)
         return cls(ids=ids, laplacian=laplacian, leader_stiffness=leader, home=home)

@@ -17,9 +17,14 @@ from __future__ import annotations
 
 import argparse
 import json
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 from cohesive.twin.commands.flags import positive
+
+if TYPE_CHECKING:
+    from cohesive.protocols.scenario import Scenario
+    from cohesive.twin.design import Gains
+    from cohesive.twin.network import Network
 
 DISTANCE = 0.05
 """Default move [m]: 5 cm, about a sixth of the springs' length in the paper's rig."""
@@ -137,18 +142,19 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     return 0
 
 
-def _dsr_settling_time(scenario: Any, network: Any) -> float:
+def _dsr_settling_time(scenario: Scenario, network: Network) -> float:
+    from cohesive.protocols.errors import UserError
     from cohesive.twin.design import dsr_settling_time
 
     law = scenario.law
     if law.alpha is None or law.beta is None:
-        from cohesive.protocols.errors import UserError
-
         raise UserError("--settling-time: the scenario has no DSR gains to keep; give T [s]")
     return float(dsr_settling_time(network.spectrum.modes(), law.alpha, law.beta, scenario.dt))
 
 
-def _calibrated(scenario: Any, estimated: dict[frozenset[str], float], settling: float) -> Any:
+def _calibrated(
+    scenario: Scenario, estimated: dict[frozenset[str], float], settling: float
+) -> tuple[Scenario, Gains]:
     import msgspec
 
     from cohesive.protocols.scenario import Spring
@@ -167,7 +173,7 @@ def _calibrated(scenario: Any, estimated: dict[frozenset[str], float], settling:
     return msgspec.structs.replace(updated, law=law), gains
 
 
-def _write(scenario: Any, path: str, source: str, settling: float) -> None:
+def _write(scenario: Scenario, path: str, source: str, settling: float) -> None:
     import msgspec
     import tomli_w
 

@@ -96,7 +96,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         argv += ["--scenario", path, "--connect", endpoint, "--fleet", options.fleet]
         viewer = Child("viewer", argv, Path(logs))
         try:
-            url = wait_for_line(viewer, VIEWER_READY).removeprefix(VIEWER_READY)
+            url = wait_for_line(viewer, VIEWER_READY)
             announce(f"viewer: {url}  (open it in a browser; it follows both trials)")
             code = _trials(plan_for, options, endpoint, progress, announce)
         except LaunchError as exc:

@@ -22,6 +22,7 @@ from cohesive.protocols.scenario import Scenario
 from cohesive.twin.emulation.firmware import Firmware
 from cohesive.twin.emulation.physics import RigPhysics
 from cohesive.twin.emulation.ptys import RobotPty
+from cohesive.twin.network import spring_laplacian
 
 MAX_CATCH_UP = 0.05
 """Seconds of physics the loop catches up after a stall; beyond that it skips ahead."""
@@ -30,21 +31,14 @@ MAX_CATCH_UP = 0.05
 def rig_laplacian(scenario: Scenario, robots: list[str], rig: Rig | None) -> sp.csr_array:
     """The true spring Laplacian [N/m] among ``robots``: the scenario's springs between two of
     them, with the rig's stiffness where it gives one."""
-    index = {rid: k for k, rid in enumerate(robots)}
     true = {frozenset(s.between): s.stiffness for s in (rig.springs if rig else [])}
-    rows: list[int] = []
-    cols: list[int] = []
-    values: list[float] = []
-    for spring in scenario.springs:
-        a, b = spring.between
-        if a in index and b in index:
-            k = true.get(frozenset(spring.between), spring.stiffness)
-            i, j = index[a], index[b]
-            rows += [i, j, i, j]
-            cols += [i, j, j, i]
-            values += [k, k, -k, -k]
-    n = len(robots)
-    return sp.csr_array((values, (rows, cols)), shape=(n, n))
+    listed = set(robots)
+    springs = [
+        (*spring.between, true.get(frozenset(spring.between), spring.stiffness))
+        for spring in scenario.springs
+        if listed.issuperset(spring.between)
+    ]
+    return spring_laplacian(robots, springs)
 
 
 @dataclass(frozen=True)
