@@ -293,7 +293,7 @@ def _one_line_error(outcome: Outcome, text: str) -> None:
     assert "Traceback" not in outcome.err
 
 
-def test_salvage_of_a_file_that_is_not_mcap_is_one_line_exit_2(
+def test_salvage_of_a_file_that_is_not_mcap_or_holds_nothing_is_one_line_exit_2(
     tmp_path: Path, cohesive: Callable[..., Outcome]
 ) -> None:
     text = tmp_path / "notes.mcap"
@@ -305,6 +305,13 @@ def test_salvage_of_a_file_that_is_not_mcap_is_one_line_exit_2(
     missing = tmp_path / "missing.mcap"
     _one_line_error(cohesive("record", "--salvage", str(missing)), "cannot read")
     assert not (tmp_path / "notes.salvaged.mcap").exists()
+    magic = tmp_path / "magic.mcap"
+    magic.write_bytes(MAGIC)  # `head -c 8 good.mcap`: nothing to recover
+    _one_line_error(
+        cohesive("record", "--salvage", str(magic)),
+        f"--salvage: {magic} holds no whole record after its MCAP magic, nothing to recover",
+    )
+    assert not (tmp_path / "magic.salvaged.mcap").exists()
 
 
 def test_salvage_never_overwrites(tmp_path: Path, cohesive: Callable[..., Outcome]) -> None:

@@ -18,7 +18,7 @@ from mcap.reader import make_reader
 
 from cohesive.agent.trajectory import filtered_step
 from cohesive.protocols import keys
-from cohesive.protocols.messages import Health, RobotState, Snapshot, TwinStatus, encode
+from cohesive.protocols.messages import Health, Phase, RobotState, Snapshot, TwinStatus, encode
 from cohesive.protocols.scenario import LawKind, load_scenario
 from cohesive.twin.launcher import Plan
 from cohesive.twin.law_check import load_network
@@ -53,10 +53,12 @@ def make_recording(
     states: bool = True,
     skip: Iterable[int] = (),
     garbage: int = 0,
+    twin_end: tuple[Phase, int] | None = None,
 ) -> Made:
     """Record the simulated paper trial as the twin and agents would publish it: a snapshot per
     step (less ``skip``), each robot's state per update and one health report per robot; with
-    ``garbage`` payloads on the snapshot key that are not snapshots."""
+    ``garbage`` payloads on the snapshot key that are not snapshots, and ``twin_end`` (phase,
+    steps planned) the twin's last status."""
     paper, network = load_network(PAPER)
     chosen = msgspec.structs.replace(paper.law, kind=law)
     trajectory = paper.trajectory
@@ -106,6 +108,10 @@ def make_recording(
                     recording.write(keys.robot_state(FLEET, rid), encode(state), at + 1, at + 1)
         for _ in range(garbage):
             recording.write(keys.twin(FLEET, "snapshot"), b"\x00not a snapshot", at, at)
+        if twin_end is not None:
+            phase, planned = twin_end
+            end = TwinStatus(phase=phase, agents=[], virtual=[], steps=planned, dropped={"x": 2})
+            recording.write(keys.twin(FLEET, "status"), encode(end), at + 2, at + 2)
         if states:
             for k, rid in enumerate(network.ids):
                 health = Health(
@@ -184,7 +190,7 @@ def test_a_recorded_lockstep_trial_reports_what_sim_computes(
         assert robot["states"] == 100
         assert robot["max_force_reading_n"] == pytest.approx(robot["max_force_n"], rel=1e-9)
     assert report["complete"] is True
-    assert report["twin_phase"] == "done"
+    assert (report["twin_phase"], report["twin_steps"], report["cut_short"]) == ("done", 100, False)
     _assert_png_files(default_folder(out), FIGURES)
 
     # Against the simulated baseline over the same 3 s: the reductions of `sim --compare`.
@@ -307,7 +313,46 @@ def test_a_cut_off_recording_reports_what_is_whole(
     assert values["complete"] is False
     assert "cut off" in values["stopped"]
     assert 100 < values["steps"] < 4000
-    assert "this covers what was whole on disk" in cohesive("report", str(cut)).out
+    text = cohesive("report", str(cut)).out
+    (line,) = [line for line in text.splitlines() if "cut off" in line]
+    assert line.startswith("  cut off, so this covers what was whole on disk: the last record")
+    assert _deepest_parentheses(line) <= 1, line
+
+
+def _deepest_parentheses(text: str) -> int:
+    depth = deepest = 0
+    for char in text:
+        depth += {"(": 1, ")": -1}.get(char, 0)
+        deepest = max(deepest, depth)
+    return deepest
+
+
+def test_a_trial_stopped_early_is_reported_cut_short_not_done(
+    tmp_path: Path, cohesive: Callable[..., Outcome]
+) -> None:
+    # The twin says done when stopped (Ctrl-C on `cohesive up`): 300 steps of its 4000 here.
+    stopped = make_recording(tmp_path / "stopped.mcap", "dsr", 300, twin_end=("done", 4000))
+    outcome = cohesive("report", str(stopped.path), "--out", str(tmp_path / "a"))
+    heading = outcome.out.splitlines()[0]
+    assert heading.endswith(
+        "300 steps of 0.03 s from step 0; cut short: the twin was running at step 300 of 4000 "
+        "when it was stopped"
+    ), heading
+    assert "twin done" not in outcome.out
+    values = cohesive("report", str(stopped.path), "--json", "--out", str(tmp_path / "a")).json()
+    assert (values["twin_phase"], values["twin_steps"], values["cut_short"]) == ("done", 4000, True)
+
+    # Done at its last step (lockstep), or within the second a real-time `up` leaves it.
+    for planned in (300, 333):
+        whole = make_recording(tmp_path / f"{planned}.mcap", "dsr", 300, twin_end=("done", planned))
+        outcome = cohesive("report", str(whole.path), "--out", str(tmp_path / "b"))
+        assert outcome.out.splitlines()[0].endswith("from step 0; twin done"), outcome.out
+
+
+def test_three_recordings_are_an_error_of_report_itself(
+    cohesive: Callable[..., Outcome],
+) -> None:
+    _one_line_error(cohesive("report", "a.mcap", "b.mcap", "c.mcap"), "FILE: 3 recordings given")
 
 
 # --- mistakes ---------------------------------------------------------------------------

@@ -19,13 +19,17 @@ import numpy as np
 import numpy.typing as npt
 
 from cohesive.protocols.errors import UserError
-from cohesive.protocols.messages import Health, RobotState, Snapshot
+from cohesive.protocols.messages import Health, RobotState, Snapshot, TwinStatus
 from cohesive.protocols.scenario import Scenario, parse_scenario
 from cohesive.twin.figures import Series, direction_of
+from cohesive.twin.launcher import VERDICT_WAIT, WARMUP
 from cohesive.twin.metrics import SETTLING_BAND, deformation, largest_norm
 from cohesive.viewer.recorded import Logged, Recorded
 
 Array = npt.NDArray[np.float64]
+RUNS_ON = WARMUP + VERDICT_WAIT
+"""How long the twin of a real-time `cohesive up` is planned to run past the trial it
+measures, which the launcher then stops [s]; a lockstep twin runs to its last step."""
 VECTOR_BYTES = 24
 """One little-endian float64 3-vector in a snapshot array."""
 
@@ -93,6 +97,11 @@ class TrialReport:
     """The twin's last reported phase (ready, running, done, failed), None if none recorded."""
     twin_reason: str
     """Why the twin failed, when it did."""
+    twin_steps: int | None
+    """Steps the twin was to run (its status), None if no status was recorded."""
+    cut_short: bool
+    """The twin said done well before its planned steps: the trial was stopped early (Ctrl-C,
+    a stop command), and its phase at the cut was running."""
     complete: bool
     """The file was finished; else it was cut off and ``stopped`` says where."""
     stopped: str
@@ -120,6 +129,8 @@ class TrialReport:
             },
             "twin_phase": self.twin_phase,
             "twin_reason": self.twin_reason,
+            "twin_steps": self.twin_steps,
+            "cut_short": self.cut_short,
             "complete": self.complete,
             "stopped": self.stopped,
         }
@@ -166,6 +177,8 @@ def analyse(recorded: Recorded) -> TrialReport:
         dropped=_dropped(recorded, unusable),
         twin_phase=status.phase if status else None,
         twin_reason=status.reason if status else "",
+        twin_steps=status.steps if status else None,
+        cut_short=status is not None and cut_short(status, int(steps[-1]), dt),
         complete=recorded.complete,
         stopped=recorded.stopped,
         series=Series(
@@ -178,6 +191,12 @@ def analyse(recorded: Recorded) -> TrialReport:
             source=sources[window] @ direction,
         ),
     )
+
+
+def cut_short(status: TwinStatus, last_step: int, dt: float) -> bool:
+    """Whether a twin that reported ``status`` last, with ``last_step`` the last snapshot
+    recorded, was stopped early: done, more than ``RUNS_ON`` before its planned end."""
+    return status.phase == "done" and status.steps - last_step > round(RUNS_ON / dt)
 
 
 def baseline_and_dsr(reports: Sequence[TrialReport]) -> tuple[TrialReport, TrialReport]:

@@ -55,12 +55,17 @@ def default_target(source: Path) -> Path:
 def salvage(source: Path, target: Path) -> Salvaged:
     """Write the intact part of ``source`` to ``target`` as an indexed file.
 
-    UserError when ``source`` cannot be read or is not MCAP, or ``target`` cannot be created
-    (an existing file is never overwritten).
+    UserError when ``source`` cannot be read, is not MCAP or holds no whole record after its
+    magic, or ``target`` cannot be created (an existing file is never overwritten).
     """
     if target.resolve() == source.resolve():
         raise UserError(f"--out: {target} is the file being salvaged; choose another file")
     with intact_records(source) as reading:
+        if not reading.whole:
+            raise UserError(
+                f"--salvage: {source} holds no whole record after its MCAP magic, nothing to "
+                f"recover; {reading.stopped}"
+            )
         try:
             with target.open("xb") as output:
                 messages, channels = _copy(reading, output)
@@ -87,10 +92,11 @@ def intact_records(source: Path, flag: str = "--salvage") -> Iterator[Reading]:
             raise UserError(f"{flag}: {source} is not an MCAP file (no MCAP magic at its start)")
         length, size = _whole_records(handle)
         handle.seek(0)
-        reading = Reading(StreamReader(_Prefix(handle, length), validate_crcs=True))
+        stream = StreamReader(_Prefix(handle, length), validate_crcs=True)
+        reading = Reading(stream, whole=length > len(MAGIC))
         if size:
             reading.stopped = (
-                f"the last record is cut off (whole records end at byte {length} of {size})"
+                f"the last record is cut off: whole records end at byte {length} of {size}"
             )
         yield reading
 
@@ -137,10 +143,12 @@ class Reading:
     ``stopped`` says why reading ended early.
     """
 
-    def __init__(self, reader: StreamReader) -> None:
+    def __init__(self, reader: StreamReader, whole: bool) -> None:
         self._reader = reader
+        self.whole = whole
+        """Some whole record follows the magic."""
         self.complete = False
-        self.stopped = "the file ends before its end of data (it was never finished)"
+        self.stopped = "the file ends before its end of data: it was never finished"
 
     def __iter__(self) -> Iterator[McapRecord]:
         records = self._reader.records
@@ -150,7 +158,7 @@ class Reading:
             except (StopIteration, EndOfFile):
                 return
             except (McapError, ValueError, struct.error, zstandard.ZstdError) as exc:
-                self.stopped = f"a damaged record ({exc})"
+                self.stopped = f"a damaged record: {exc}"
                 return
             if isinstance(record, DataEnd | Footer):
                 self.complete, self.stopped = True, ""

@@ -35,12 +35,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--salvage: FILE.salvaged.mcap)",
     )
     parser.add_argument(
-        "--scenario", metavar="FILE", help="scenario file whose text goes into the metadata"
+        "--scenario",
+        metavar="FILE",
+        help="scenario file whose text goes into the metadata (default: none)",
     )
     parser.add_argument(
         "--salvage",
         metavar="FILE",
-        help="instead of recording: rewrite the intact part of a cut-off recording, indexed",
+        help="instead of recording: rewrite the intact part of a cut-off recording, indexed "
+        "(default: none, record)",
     )
     add_network_arguments(parser)
 
@@ -57,10 +60,12 @@ def _salvage(source: Path, target: str | None, out: TextIO) -> int:
 
     destination = Path(target) if target else default_target(source)
     result = salvage(source, destination)
-    end = "the input was complete" if result.complete else f"stopped: {result.stopped}"
+    end = (
+        "the input was complete" if result.complete else f"reading stopped early: {result.stopped}"
+    )
     out.write(
         f"recovered {result.messages} messages on {result.channels} channels from {source} "
-        f"into {destination} ({end})\n"
+        f"into {destination}; {end}\n"
     )
     return 0
 

@@ -28,14 +28,20 @@ if TYPE_CHECKING:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cohesive report``."""
-    parser.add_argument("file", metavar="FILE.mcap", help="a recording of `cohesive record`")
     parser.add_argument(
-        "second", nargs="?", metavar="FILE2.mcap", help="a recording of the other law, to compare"
+        "files",
+        nargs="+",
+        metavar="FILE.mcap",
+        help="a recording of `cohesive record`; two (one of each law) are compared",
     )
     parser.add_argument(
-        "--out", metavar="DIR", help="folder for the figures (default: <FILE>-report beside FILE)"
+        "--out",
+        metavar="DIR",
+        help="folder for the figures (default: <FILE>-report beside the first FILE)",
     )
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument(
+        "--json", action="store_true", help="print one JSON object (default: off, text tables)"
+    )
 
 
 def default_folder(first: Path) -> Path:
@@ -53,7 +59,11 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     from cohesive.viewer.report import analyse, baseline_and_dsr
     from cohesive.viewer.report_plots import write_figures
 
-    paths = [Path(args.file), *([Path(args.second)] if args.second else [])]
+    if len(args.files) > 2:
+        raise UserError(
+            f"FILE: {len(args.files)} recordings given; give one, or two (one of each law)"
+        )
+    paths = [Path(name) for name in args.files]
     reports = [analyse(read_recording(path)) for path in paths]
     if len(reports) == 2:
         reports = list(baseline_and_dsr(reports))
@@ -83,7 +93,7 @@ def _text(
     for report in reports:
         lines += ["", f"{Path(report.file).name}:", *_robot_table(report.robots), _losses(report)]
         if not report.complete:
-            lines.append(f"  cut off ({report.stopped}); this covers what was whole on disk")
+            lines.append(f"  cut off, so this covers what was whole on disk: {report.stopped}")
     folder = Path(next(iter(figures.values()))).parent
     lines += ["", f"figures in {folder}: {', '.join(figures)}"]
     return "\n".join(lines) + "\n"
@@ -94,6 +104,11 @@ def _heading(report: TrialReport) -> str:
     twin = f"; twin {report.twin_phase}" if report.twin_phase else ""
     if report.twin_reason:
         twin += f" ({report.twin_reason})"
+    if report.cut_short:
+        twin = (
+            f"; cut short: the twin was running at step {report.first_step + report.steps} "
+            f"of {report.twin_steps} when it was stopped"
+        )
     return (
         f"{report.file}: {scenario}, law {report.law or 'unknown'} (from {report.law_from}); "
         f"{report.steps} steps of {report.dt:g} s from step {report.first_step}{twin}"
