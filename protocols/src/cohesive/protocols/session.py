@@ -98,13 +98,25 @@ def add_network_arguments(parser: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         metavar="ENDPOINT",
-        help=f"Zenoh endpoint to connect to (default {DEFAULT_ENDPOINT}); repeatable",
+        help=f"Zenoh endpoint to connect to; repeatable (default: {DEFAULT_ENDPOINT}, none for "
+        "a command that hosts the router)",
     )
     group.add_argument(
-        "--listen", action="append", default=[], metavar="ENDPOINT", help="endpoint to listen on"
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help=f"Zenoh endpoint to listen on; repeatable (default: none, {DEFAULT_ENDPOINT} for a "
+        "command that hosts the router)",
     )
-    group.add_argument("--zenoh-config", metavar="FILE", help="standard Zenoh JSON5 config")
-    group.add_argument("--fleet", default=DEFAULT_FLEET, help="trial name in every key")
+    group.add_argument(
+        "--zenoh-config",
+        metavar="FILE",
+        help="standard Zenoh JSON5 config (default: none, loopback without scouting)",
+    )
+    group.add_argument(
+        "--fleet", default=DEFAULT_FLEET, help=f"trial name in every key (default: {DEFAULT_FLEET})"
+    )
 
 
 def network_options(args: argparse.Namespace) -> NetworkOptions:
