@@ -1,13 +1,18 @@
-"""The viewer's pure parts: layout, strain colours, robot modes, the fleet state, the series,
-the replay clock, frames and panel text; a replay read back from a recording; and a static
-check that no viewer module can publish, query or declare anything others could call."""
+"""The viewer's pure parts: layout, strain colours, robot modes, the fleet state and how it
+follows one trial after another, the series, the replay clock, frames and panel text, what the
+live view says, the serving port; a replay read back from a recording; the help of view, record
+and report; and a static check that no viewer module can publish, query or declare anything
+others could call."""
 
 from __future__ import annotations
 
+import argparse
 import ast
 import contextlib
 import io
+import socket
 from pathlib import Path
+from types import ModuleType
 
 import msgspec
 import numpy as np
@@ -15,18 +20,22 @@ import pytest
 import viser
 
 from cohesive.protocols import keys
+from cohesive.protocols.errors import UserError
 from cohesive.protocols.messages import Health, RobotState, Snapshot, TwinStatus, encode
 from cohesive.protocols.scenario import load_scenario
 from cohesive.viewer import scene
 from cohesive.viewer.app import Viewer
-from cohesive.viewer.fleet import LOST_AFTER, FleetState, RobotStatus
+from cohesive.viewer.commands import record, report, view
+from cohesive.viewer.fleet import LOST_AFTER, FleetState, RobotStatus, starts_trial
 from cohesive.viewer.frame import Options, compose
+from cohesive.viewer.live import Watch
 from cohesive.viewer.panels import HEALTH_ROWS, health_markdown, status_markdown
 from cohesive.viewer.playback import Playback
 from cohesive.viewer.recording import Recording
 from cohesive.viewer.replay import Replay
 from cohesive.viewer.scene import Mode, layout_of, row_layout
 from cohesive.viewer.series import Series
+from cohesive.viewer.serving import serving_port
 
 PAPER = "scenarios/paper.toml"
 VIEWER = Path(__file__).resolve().parent.parent / "viewer" / "src" / "cohesive" / "viewer"
@@ -78,8 +87,12 @@ def snapshot(n: int, step: int, displacement: np.ndarray | None = None) -> Snaps
     )
 
 
-def status(phase: str = "running") -> TwinStatus:
-    return TwinStatus(phase=phase, agents=["r1", "r2"], virtual=["r3", "r4"], steps=0)  # type: ignore[arg-type]
+def status(
+    phase: str = "running",
+    agents: tuple[str, ...] = ("r1", "r2"),
+    virtual: tuple[str, ...] = ("r3", "r4"),
+) -> TwinStatus:
+    return TwinStatus(phase=phase, agents=list(agents), virtual=list(virtual), steps=0)  # type: ignore[arg-type]
 
 
 # --- layout, strain, modes --------------------------------------------------------------
@@ -178,6 +191,171 @@ def test_without_a_scenario_the_scene_starts_empty_is_rebuilt_and_draws_arrows()
     finally:
         with contextlib.redirect_stdout(io.StringIO()):
             server.stop()
+
+
+# --- one trial after another (live) ----------------------------------------------------
+
+
+def _feed(fleet: FleetState, *messages: TwinStatus | Snapshot | RobotState) -> None:
+    for message in messages:
+        if isinstance(message, TwinStatus):
+            key = keys.twin(F, "status")
+        elif isinstance(message, Snapshot):
+            key = keys.twin(F, "snapshot")
+        else:
+            key = keys.robot_state(F, message.robot)
+        fleet.receive(key, encode(message), 1.0)
+
+
+def test_a_twin_repeating_its_phase_is_one_trial_and_ready_again_is_the_next() -> None:
+    phases = ("ready", "running", "done", "failed")
+    begins = {
+        (before, after)
+        for before in phases
+        for after in phases
+        if starts_trial(status(before), status(after))
+    }
+    assert begins == {
+        ("running", "ready"),
+        ("done", "ready"),
+        ("failed", "ready"),
+        ("done", "running"),
+        ("failed", "running"),
+    }
+    others = status("running", agents=("r1",), virtual=("r2", "r3", "r4"))
+    assert starts_trial(status("running"), others)
+
+
+def test_each_new_trial_clears_the_scene_and_plots_and_fits_its_robots() -> None:
+    paper = layout_of(load_scenario(PAPER))
+    fleet = FleetState(paper)
+    assert fleet.trial == 0
+    _feed(fleet, status("ready"), status("running"), *(snapshot(4, m) for m in range(10)))
+    _feed(fleet, state("r1", 9), status("running"), status("done"))
+    assert (fleet.trial, fleet.series.count, fleet.snapshot and fleet.snapshot.step) == (1, 10, 9)
+    assert set(fleet.states) == {"r1"}
+
+    _feed(fleet, status("ready"))  # the next `cohesive up` on the same fleet
+    assert (fleet.trial, fleet.series.count, fleet.snapshot, fleet.states) == (2, 0, None, {})
+    assert fleet.status is not None
+    assert fleet.status.phase == "ready"
+    _feed(fleet, status("running"), *(snapshot(4, m) for m in range(5)))
+    assert (fleet.trial, fleet.series.count) == (2, 5)
+
+    _feed(fleet, snapshot(4, 0))  # steps back to 0 with its status missed: a new trial too
+    assert (fleet.trial, fleet.series.count, fleet.status) == (3, 1, None)
+    _feed(fleet, status("running"))  # that trial's status, heard late
+    assert (fleet.trial, fleet.series.count) == (3, 1)
+
+    _feed(fleet, status("ready", agents=("a1",), virtual=("a2", "a3")))  # other robots
+    assert fleet.trial == 4
+    assert (fleet.layout.size, fleet.layout.known) == (3, False)
+    text = status_markdown(fleet, fleet.robot_modes(1.0), "live")
+    assert "trial 4 · phase **ready**" in text
+    assert "**3 robots**" in text
+    assert "this trial's robots are not those of scenario paper: robots in a row" in text
+    _feed(fleet, snapshot(3, 0))
+    assert fleet.displacements is not None
+    assert fleet.displacements.shape == (3, 3)
+
+    _feed(fleet, status("done", agents=("a1",), virtual=("a2", "a3")), status("ready"))
+    assert fleet.trial == 5
+    assert fleet.layout is paper
+    assert "trial 5 · phase **ready**" in status_markdown(fleet, fleet.robot_modes(1.0), "live")
+
+
+def test_without_a_scenario_a_trial_of_other_robots_gets_a_row_of_its_size() -> None:
+    fleet = FleetState(row_layout(0))
+    _feed(fleet, status("ready"))
+    assert (fleet.trial, fleet.layout.size, fleet.mismatch) == (1, 4, "")
+    _feed(fleet, status("done"), status("ready", agents=(), virtual=("v1", "v2")))
+    assert (fleet.trial, fleet.layout.size) == (2, 2)
+
+
+def test_the_live_view_says_it_waits_and_names_each_trial() -> None:
+    said: list[str] = []
+    watch = Watch("lab", "tcp/127.0.0.1:7447", said.append)
+    fleet = FleetState(layout_of(load_scenario(PAPER)))
+    waiting = "cohesive view: waiting for fleet 'lab' on tcp/127.0.0.1:7447 …"
+    watch.update(fleet, linked=False)
+    watch.update(fleet, linked=False)
+    assert said == [waiting]
+    assert fleet.waiting == "waiting for fleet 'lab' on tcp/127.0.0.1:7447 …"
+    assert f"_{fleet.waiting}_" in status_markdown(fleet, fleet.robot_modes(1.0), "live")
+    watch.update(fleet, linked=True)
+    assert fleet.waiting == ""
+    _feed(fleet, status("ready"))
+    watch.update(fleet, linked=True)
+    watch.update(fleet, linked=True)
+    assert said[1:] == ["cohesive view: trial 1 of fleet 'lab': 4 robots, twin ready"]
+    watch.update(fleet, linked=False)  # the trial's router went away
+    _feed(fleet, status("done"), status("ready"))
+    watch.update(fleet, linked=True)
+    assert said[2:] == [waiting, "cohesive view: trial 2 of fleet 'lab': 4 robots, twin ready"]
+
+
+# --- where it serves ----------------------------------------------------------------------
+
+
+def test_a_given_port_that_is_taken_is_an_error_and_the_default_moves_on() -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        busy = taken.getsockname()[1]
+        with pytest.raises(UserError, match=rf"^--port: {busy} is in use on 127\.0\.0\.1"):
+            serving_port("127.0.0.1", busy)
+        port, note = serving_port("127.0.0.1", None, first=busy)
+    assert port > busy
+    assert note == f"port {busy} is in use; serving on {port}"
+    assert serving_port("127.0.0.1", 0) == (0, "")
+    with pytest.raises(UserError, match=r"^--port: 70000 is not a port"):
+        serving_port("127.0.0.1", 70000)
+    with pytest.raises(UserError, match=r"^--host: cannot serve on 1\.2\.3\.4"):
+        serving_port("1.2.3.4", 0)
+    with pytest.raises(UserError, match=r"^--host: 'no-such-host\.invalid' is not an address"):
+        serving_port("no-such-host.invalid", None)
+
+
+# --- help -----------------------------------------------------------------------------
+
+
+def _flag_help(module: ModuleType) -> dict[str, str]:
+    """Each flag's help text as ``cohesive CMD --help`` prints it (the CLI's formatter adds no
+    default of its own)."""
+    parser = argparse.ArgumentParser(formatter_class=argparse.RawDescriptionHelpFormatter)
+    module.add_arguments(parser)
+    return {
+        action.option_strings[-1]: " ".join((action.help or "").split())
+        for action in parser._actions
+        if action.option_strings and action.dest != "help"
+    }
+
+
+@pytest.mark.parametrize(
+    ("module", "defaults"),
+    [
+        (
+            view,
+            {
+                "--replay": "none: watch live",
+                "--port": "8080, or the next free port above it",
+                "--host": "127.0.0.1",
+                "--fleet": "default",
+                "--connect": "tcp/127.0.0.1:7447",
+            },
+        ),
+        (record, {"--out": "<fleet>-<date>-<time>.mcap", "--salvage": "none, record"}),
+        (report, {"--out": "<FILE>-report beside the first FILE", "--json": "off"}),
+    ],
+)
+def test_every_flag_states_its_real_default_once(
+    module: ModuleType, defaults: dict[str, str]
+) -> None:
+    helps = _flag_help(module)
+    for flag, text in helps.items():
+        assert text.count("(default") == 1, f"{flag}: {text}"
+    for flag, default in defaults.items():
+        assert f"(default: {default}" in helps[flag], f"{flag}: {helps[flag]}"
 
 
 # --- series and playback ----------------------------------------------------------------

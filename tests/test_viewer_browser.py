@@ -1,7 +1,9 @@
 """The viewer in a real browser: headless Chromium (Debian's package) driven by Playwright
 replays a recorded lockstep trial. The page connects, the panel gives the trial's status and
 robot count, the 3D canvas shows the robots (their mode colour) and the object (its strain
-colour), the replay scrubs and plays, and a screenshot is saved once the data is in.
+colour), the replay scrubs and plays, and a screenshot is saved once the data is in. Live, a
+viewer started before any router waits, then follows two `cohesive up` trials one after the
+other in one browser session.
 
 Chromium missing is a failure, not a skip: CI installs it (``.ci/run``).
 """
@@ -9,7 +11,10 @@ Chromium missing is a failure, not a skip: CI installs it (``.ci/run``).
 from __future__ import annotations
 
 import io
+import json
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +25,8 @@ from playwright.sync_api import Page, expect, sync_playwright
 from cohesive.viewer.frame import Options, compose
 from cohesive.viewer.playback import Playback
 from cohesive.viewer.replay import Replay
-from tests.viewing import record_lockstep, viewer
+from tests.runtime import free_endpoint
+from tests.viewing import TIMEOUT, record_lockstep, viewer
 
 PAPER = "scenarios/paper.toml"
 ARTIFACTS = Path(__file__).resolve().parent / "artifacts"
@@ -115,3 +121,53 @@ def test_a_replay_in_chromium_shows_robots_object_status_and_plots(tmp_path: Pat
             assert springs > 200, "the object (springs in their strain colour) is not drawn"
         finally:
             browser.close()
+
+
+def _up(endpoint: str, fleet: str, duration: float) -> int:
+    """A lockstep `cohesive up` of the paper on ``endpoint``, every robot virtual (only the twin
+    to start: quick); the steps it measured."""
+    done = subprocess.run(
+        [sys.executable, "-m", "cohesive.cli", "up", PAPER, "--clock", "lockstep", "--duration",
+         str(duration), "--agents", "none", "--listen", endpoint, "--fleet", fleet, "--json"],
+        capture_output=True, text=True, timeout=4 * TIMEOUT,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    steps: int = json.loads(done.stdout)["steps"]
+    return steps
+
+
+@pytest.mark.slow
+def test_a_viewer_started_first_follows_two_trials_in_one_browser_session() -> None:
+    executable = chromium()
+    endpoint, fleet = free_endpoint(), "watched-twice"
+    with (
+        viewer("--connect", endpoint, "--fleet", fleet, "--scenario", PAPER) as child,
+        sync_playwright() as playwright,
+    ):
+        child.wait_said("waiting for fleet")
+        browser = playwright.chromium.launch(executable_path=executable, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1400, "height": 1000})
+            page.goto(child.url)
+            status = page.get_by_text("phase ", exact=False).first
+            waiting = f"waiting for fleet '{fleet}' on {endpoint} …"
+            expect(status).to_contain_text(waiting, timeout=WAIT_MS)
+            expect(status).to_contain_text("phase not heard yet")
+
+            assert _up(endpoint, fleet, 3.0) == 100
+            expect(status).to_contain_text("trial 1 · phase done · step 100 ", timeout=WAIT_MS)
+            expect(page.get_by_text("4 robots")).to_be_visible()
+            expect(status).to_contain_text(waiting, timeout=WAIT_MS)  # that trial's router left
+
+            assert _up(endpoint, fleet, 1.5) == 50  # its steps count from 0 again
+            expect(status).to_contain_text("trial 2 · phase done · step 50 ", timeout=WAIT_MS)
+            expect(page.get_by_text("4 robots")).to_be_visible()
+            assert child.process.poll() is None
+            ARTIFACTS.mkdir(exist_ok=True)
+            page.screenshot(path=str(ARTIFACTS / "viewer-two-trials.png"))
+        finally:
+            browser.close()
+    assert [line for line in child.errors if "trial" in line] == [
+        f"cohesive view: trial 1 of fleet '{fleet}': 4 robots, twin ready",
+        f"cohesive view: trial 2 of fleet '{fleet}': 4 robots, twin ready",
+    ]

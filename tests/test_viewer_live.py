@@ -1,8 +1,10 @@
-"""``cohesive view`` against a live lockstep trial: it follows the whole trial, and it only
-observes. A spy session subscribes to every key of the fleet, answers (by dropping) every
-query on it and watches every liveliness token: all it sees must come from the trial itself
-(the launcher's goal and start, the robots' and twin's messages and tokens), never from the
-viewer. Every wait is on a readiness signal, bounded; ports are free ones.
+"""``cohesive view`` against a live lockstep trial: started before any router, it waits and
+says so, then follows the whole trial, and it only observes. A spy session subscribes to every
+key of the fleet, answers (by dropping) every query on it and watches every liveliness token:
+all it sees must come from the trial itself (the launcher's goal and start, the robots' and
+twin's messages and tokens), never from the viewer. Its mistakes (a busy port, an address of
+another machine, a cut or empty recording) are one line each. Every wait is on a readiness
+signal, bounded; ports are free ones.
 """
 
 from __future__ import annotations
@@ -10,6 +12,9 @@ from __future__ import annotations
 import contextlib
 import re
 import signal
+import socket
+import subprocess
+import sys
 import threading
 import time
 from collections import Counter
@@ -20,10 +25,11 @@ import pytest
 import zenoh
 
 from cohesive.protocols import keys
-from cohesive.protocols.messages import Command, decode
+from cohesive.protocols.messages import Command, Snapshot, decode, encode
 from cohesive.protocols.scenario import load_scenario
 from cohesive.protocols.session import NetworkOptions, open_session
 from cohesive.twin.launcher import Launcher, Plan
+from cohesive.viewer.recording import Recording
 from tests.conftest import Outcome
 from tests.runtime import free_endpoint
 from tests.viewing import TIMEOUT, ViewerProcess
@@ -75,21 +81,20 @@ class Spy:
 
 
 class WatchedLauncher(Launcher):
-    """A trial whose router, once up, gets a viewer (subscribed) and a spy before any robot."""
+    """A trial whose router, once up, waits for the viewer's subscription and gets a spy
+    before any robot starts."""
 
-    def __init__(self, plan: Plan, endpoint: str, stack: contextlib.ExitStack) -> None:
+    def __init__(
+        self, plan: Plan, endpoint: str, viewer: ViewerProcess, stack: contextlib.ExitStack
+    ) -> None:
         super().__init__(plan, NetworkOptions(listen=(endpoint,), fleet=FLEET), lambda _: None)
         self.endpoint = endpoint
         self._stack = stack
-        self.viewer: ViewerProcess | None = None
+        self.viewer = viewer
         self.spy: Spy | None = None
 
     def _open(self) -> zenoh.Session:
         session = super()._open()
-        self.viewer = ViewerProcess(
-            "--connect", self.endpoint, "--fleet", FLEET, "--scenario", PAPER
-        )
-        self._stack.callback(self.viewer.stop)
         probe = session.declare_publisher(keys.twin(FLEET, "probe"))
         deadline = time.monotonic() + TIMEOUT
         while not probe.matching_status.matching:  # the viewer's subscription to the fleet
@@ -102,16 +107,23 @@ class WatchedLauncher(Launcher):
 
 
 @pytest.mark.slow
-def test_the_viewer_follows_a_lockstep_trial_and_never_publishes_or_queries() -> None:
+def test_the_viewer_waits_for_the_trial_follows_it_and_never_publishes_or_queries() -> None:
     scenario = load_scenario(PAPER)
     plan = Plan(PAPER, scenario, scenario.robot_ids, "lockstep", "dsr", 3.0)
+    endpoint = free_endpoint()
     with contextlib.ExitStack() as stack:
-        launcher = WatchedLauncher(plan, free_endpoint(), stack)
+        viewer = ViewerProcess("--connect", endpoint, "--fleet", FLEET, "--scenario", PAPER)
+        stack.callback(viewer.stop)
+        assert (
+            viewer.wait_said("waiting")
+            == f"cohesive view: waiting for fleet {FLEET!r} on {endpoint} …"
+        )
+        launcher = WatchedLauncher(plan, endpoint, viewer, stack)
         try:
             steps = launcher.run().count - 1
-            spy, viewer = launcher.spy, launcher.viewer
+            spy = launcher.spy
             assert spy is not None
-            assert viewer is not None
+            said = viewer.wait_said("trial 1")
             deadline = time.monotonic() + TIMEOUT
             while spy.count(keys.twin(FLEET, "snapshot")) < steps + 1:  # the spy is a hop behind
                 assert time.monotonic() < deadline, "the spy missed snapshots"
@@ -138,6 +150,7 @@ def test_the_viewer_follows_a_lockstep_trial_and_never_publishes_or_queries() ->
     alive = {keys.robot_alive(FLEET, rid) for rid in scenario.robot_ids}
     assert tokens == alive | {keys.twin(FLEET, "alive")}
 
+    assert said == f"cohesive view: trial 1 of fleet {FLEET!r}: 4 robots, twin ready"
     assert code == 0, viewer.errors
     last = viewer.errors[-1]
     pattern = r"cohesive view: stopped after (\d+) frames; (\d+) messages received, (\d+) dropped"
@@ -149,17 +162,59 @@ def test_the_viewer_follows_a_lockstep_trial_and_never_publishes_or_queries() ->
     assert received >= steps + 1 + len(scenario.robots), "every snapshot and some states"
 
 
+def _recording(path: Path) -> bytes:
+    """A finished recording of a few snapshots and statuses; its bytes."""
+    with path.open("xb") as output:
+        recording = Recording(output, {"cohesive": {"fleet": FLEET}})
+        for step in range(20):
+            at = (1 + step) * 30_000_000
+            snapshot = Snapshot(
+                step=step,
+                time=0.03 * step,
+                positions=bytes(4 * 24),
+                forces=bytes(4 * 24),
+                deformation=0.0,
+                source=(0.0, 0.0, 0.0),
+            )
+            recording.write(keys.twin(FLEET, "snapshot"), encode(snapshot), at, at)
+        recording.finish()
+    return path.read_bytes()
+
+
+def _one_line(outcome: Outcome, text: str) -> None:
+    assert outcome.code == 2, outcome
+    lines = outcome.err.strip().splitlines()
+    assert len(lines) == 1, outcome.err
+    assert lines[0].startswith("cohesive view: error: "), outcome.err
+    assert text in lines[0], outcome.err
+
+
 def test_view_mistakes_are_one_line_with_exit_2(
     tmp_path: Path, cohesive: Callable[..., Outcome]
 ) -> None:
-    for argv, text in [
-        (("--replay", str(tmp_path / "missing.mcap")), "--replay: cannot read"),
-        (("--connect", free_endpoint()), "--connect"),
-        (("--port", "70000"), "--port"),
-    ]:
-        outcome = cohesive("view", "--port", "0", *argv)
-        assert outcome.code == 2, outcome
-        lines = outcome.err.strip().splitlines()
-        assert len(lines) == 1, outcome.err
-        assert lines[0].startswith("cohesive view: error: ")
-        assert text in lines[0]
+    data = _recording(tmp_path / "good.mcap")
+    (tmp_path / "magic.mcap").write_bytes(data[:8])  # `head -c 8 good.mcap`
+    (tmp_path / "cut.mcap").write_bytes(data[: len(data) * 2 // 3])
+    cut = str(tmp_path / "cut.mcap")
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        busy = taken.getsockname()[1]
+        for argv, text in [
+            (("--replay", str(tmp_path / "missing.mcap")), "--replay: cannot read"),
+            (("--replay", str(tmp_path / "magic.mcap")), "holds nothing after the MCAP magic"),
+            (("--replay", cut), f"is cut off (it does not end as a finished recording); "
+             f"`cohesive record --salvage {cut}`"),
+            (("--connect", "nonsense"), "--connect"),
+            (("--port", "70000"), "--port: 70000 is not a port"),
+            (("--port", str(busy)), f"--port: {busy} is in use on 127.0.0.1"),
+        ]:  # fmt: skip
+            _one_line(cohesive("view", "--port", "0", *argv), text)
+
+
+def test_view_on_an_address_of_another_machine_is_one_line_with_exit_2() -> None:
+    done = subprocess.run(
+        [sys.executable, "-m", "cohesive.cli", "view", "--host", "1.2.3.4"],
+        capture_output=True, text=True, timeout=TIMEOUT, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+    _one_line(Outcome(done.returncode, done.stdout, done.stderr), "--host: cannot serve on 1.2.3.4")

@@ -79,6 +79,7 @@ class ViewerProcess:
             text=True,
         )
         self._lines: queue.SimpleQueue[str] = queue.SimpleQueue()
+        self._said: queue.SimpleQueue[str | None] = queue.SimpleQueue()
         self.errors: list[str] = []
         threading.Thread(target=self._read_stdout, daemon=True).start()
         self._stderr = threading.Thread(target=self._read_stderr, daemon=True)
@@ -95,6 +96,22 @@ class ViewerProcess:
         assert self.process.stderr is not None
         for line in self.process.stderr:
             self.errors.append(line.rstrip("\n"))
+            self._said.put(line.rstrip("\n"))
+        self._said.put(None)  # end of output
+
+    def wait_said(self, text: str) -> str:
+        """The next stderr line that holds ``text`` (lines before it are passed over); fails
+        when the viewer's stderr ends first or after TIMEOUT."""
+        deadline = time.monotonic() + TIMEOUT
+        while True:
+            try:
+                line = self._said.get(timeout=max(deadline - time.monotonic(), 0.001))
+            except queue.Empty:
+                raise AssertionError(f"the viewer never said {text!r}: {self.errors}") from None
+            if line is None:
+                raise AssertionError(f"the viewer ended without saying {text!r}: {self.errors}")
+            if text in line:
+                return line
 
     def _wait_url(self) -> str:
         deadline = time.monotonic() + TIMEOUT

@@ -6,6 +6,11 @@ robot every update: of those it decodes only the fields it shows (``RobotStatus`
 in type and version, and skips the numbers it never uses. What is malformed, or does not
 match the layout, is counted and dropped. Nothing here touches the network. Not thread-safe:
 the viewer's loop thread owns it.
+
+Live, one fleet name carries one trial after another (``cohesive up`` run again, the demo's two
+laws). A new trial (``starts_trial``: the twin ready again after it ran, running again after
+it ended, another set of robots; or a snapshot step going back) makes the state forget the
+last one, plots included, and fit the layout to the new trial's robots.
 """
 
 from __future__ import annotations
@@ -60,6 +65,23 @@ LOST_AFTER = 1.0
 """An agent not heard from for this long while the twin runs is shown lost [s]: the link lease."""
 
 
+def robots_of(status: TwinStatus) -> frozenset[str]:
+    """Every robot of the twin's trial: its agents and its virtual robots."""
+    return frozenset(status.agents) | frozenset(status.virtual)
+
+
+def starts_trial(previous: TwinStatus, status: TwinStatus) -> bool:
+    """Whether ``status`` begins another trial than ``previous`` did: the twin ready again
+    after it ran or ended, running again after it ended, or with other agents or virtual
+    robots (a twin repeats its phase once a second, and a trial goes ready → running →
+    done or failed)."""
+    if (set(previous.agents), set(previous.virtual)) != (set(status.agents), set(status.virtual)):
+        return True
+    if status.phase == "ready":
+        return previous.phase != "ready"
+    return status.phase == "running" and previous.phase in ("done", "failed")
+
+
 @dataclass
 class Heard:
     """The latest of a message and when it arrived [s]."""
@@ -80,6 +102,8 @@ class FleetState:
     layout: Layout
     """Without a scenario, a row that grows to the size of the snapshots."""
     record_series: bool = True
+    follow_trials: bool = True
+    """Forget the last trial when a new one begins (live); a replay shows one file."""
     snapshot: Snapshot | None = None
     displacements: Floats | None = None
     """n × 3 from the latest snapshot [m; world frame]."""
@@ -95,6 +119,19 @@ class FleetState:
     dropped: int = 0
     latest: float = 0.0
     """Newest receipt time seen [s]."""
+    trial: int = 0
+    """Trials heard so far (``follow_trials``), counting from 1; 0 before the twin is heard."""
+    mismatch: str = ""
+    """Why the scenario's layout is not shown, when the trial's robots are not its robots."""
+    waiting: str = ""
+    """What the live feed waits for while no router answers, "" when linked (live only)."""
+    _given: Layout = field(init=False)
+    """The layout given at the start (the scenario's), to fit each trial's robots against."""
+    _fitted: frozenset[str] = field(init=False, default=frozenset())
+    """The robots the layout was last fitted to."""
+
+    def __post_init__(self) -> None:
+        self._given = self.layout
 
     def receive(self, key: str, payload: bytes, at: float) -> None:
         """Take one sample of the fleet: decode it by its key's message type and keep it."""
@@ -105,7 +142,7 @@ class FleetState:
             if kind is Snapshot:
                 self._snapshot(decode(payload, Snapshot))
             elif kind is TwinStatus:
-                self.status = decode(payload, TwinStatus)
+                self._status(decode(payload, TwinStatus))
             elif kind is RobotState:
                 self._robot(self.states, key, robot_status(payload), at)
             elif kind is Health:
@@ -135,7 +172,45 @@ class FleetState:
         self.health.clear()
         self.gone.clear()
 
+    def _new_trial(self) -> None:
+        """Forget the last trial, its plots too, and count a new one."""
+        self.reset()
+        self.series.clear()
+        self.trial += 1
+
+    def _status(self, status: TwinStatus) -> None:
+        if self.follow_trials:
+            if self.status is not None and starts_trial(self.status, status):
+                self._new_trial()
+            self.trial = max(self.trial, 1)
+            if robots_of(status) != self._fitted:
+                self._fit(robots_of(status))
+        self.status = status
+
+    def _fit(self, robots: frozenset[str]) -> None:
+        """Show ``robots``: the given scenario's layout when they are its robots, else a row
+        of as many (ids unknown) that the snapshots can grow."""
+        self._fitted = robots
+        given = self._given
+        if given.known and set(given.ids) == robots:
+            layout, self.mismatch = given, ""
+        elif given.known:
+            layout = scene.row_layout(len(robots))
+            self.mismatch = f"this trial's robots are not those of scenario {given.name}"
+        elif self.layout.size == len(robots):
+            layout = self.layout
+        else:
+            layout = scene.row_layout(len(robots))
+        if layout is not self.layout:
+            self.layout = layout
+            self.snapshot = self.displacements = self.forces = None
+            self.series.clear()
+
     def _snapshot(self, snapshot: Snapshot) -> None:
+        if self.follow_trials:
+            if self.snapshot is not None and snapshot.step < self.snapshot.step:
+                self._new_trial()  # the twin's steps went back: a trial whose status was missed
+            self.trial = max(self.trial, 1)
         n, size = self.layout.size, len(snapshot.positions) // 24
         if size != n and not self.layout.known and len(snapshot.positions) == 24 * size:
             self.layout, n = scene.row_layout(size), size  # a row as long as the snapshot
@@ -146,9 +221,6 @@ class FleetState:
         if not (np.all(np.isfinite(displacements)) and np.all(np.isfinite(forces))):
             raise MessageError("snapshot with a non-finite number")
         if self.record_series:
-            last = self.series.last_time
-            if last is not None and snapshot.time < last:
-                self.series.clear()  # the twin's clock went back: a new trial on this fleet
             self.series.add(snapshot.time, snapshot.deformation, forces)
         self.snapshot, self.displacements, self.forces = snapshot, displacements, forces
 

@@ -24,15 +24,19 @@ def mode_counts(modes: np.ndarray) -> dict[Mode, int]:
 
 
 def status_markdown(fleet: FleetState, modes: np.ndarray, title: str) -> str:
-    """The trial at a glance: phase, step and time, robots per mode, D and the largest force."""
+    """The trial at a glance: what the live feed waits for, the trial's number (live), phase,
+    step and time, robots per mode, D and the largest force."""
     layout = fleet.layout
     status = fleet.status
     phase = status.phase if status is not None else "not heard yet"
     lines = [f"**{title}**", ""]
+    if fleet.waiting:
+        lines.append(f"_{fleet.waiting}_")
+    trial = f"trial {fleet.trial} · " if fleet.trial else ""
     reason = f" ({status.reason})" if status is not None and status.reason else ""
     snapshot = fleet.snapshot
     where = f" · step {snapshot.step} · t = {snapshot.time:.2f} s" if snapshot else ""
-    lines.append(f"phase **{phase}**{reason}{where}")
+    lines.append(f"{trial}phase **{phase}**{reason}{where}")
     counts = mode_counts(modes)
     per_mode = ", ".join(f"{counts[mode]} {mode.name.lower()}" for mode in Mode)
     lines.append(f"**{layout.size} robots**: {per_mode}")
@@ -43,7 +47,8 @@ def status_markdown(fleet: FleetState, modes: np.ndarray, title: str) -> str:
         shown = ", ".join(leaders[:8]) + (" …" if len(leaders) > 8 else "")
         lines.append(f"leaders: {shown}")
     if not layout.known:
-        lines.append("no scenario: robots in a row by snapshot order, object not drawn")
+        why = fleet.mismatch or "no scenario"
+        lines.append(f"{why}: robots in a row by snapshot order, object not drawn")
     if snapshot is not None and fleet.forces is not None:
         largest = float(np.linalg.norm(fleet.forces, axis=1).max(initial=0.0))
         lines.append(f"D = {snapshot.deformation:.5f} m · max ‖f‖ = {largest:.5f} N")

@@ -10,6 +10,7 @@ are there at once. Not thread-safe: the loop thread calls ``pump``.
 
 from __future__ import annotations
 
+import io
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
@@ -25,6 +26,7 @@ from cohesive.protocols.messages import MessageError, Snapshot, decode
 from cohesive.protocols.scenario import Scenario, parse_scenario
 from cohesive.viewer.fleet import FleetState
 from cohesive.viewer.playback import Playback
+from cohesive.viewer.salvage import MAGIC
 from cohesive.viewer.scene import Layout, layout_of, row_layout
 from cohesive.viewer.series import Series
 
@@ -51,6 +53,7 @@ class Replay:
 
     def _open(self, scenario: Scenario | None) -> None:
         path = self.path
+        _check_finished(self._handle, path)
         try:
             self._reader = make_reader(self._handle)
             summary = self._reader.get_summary()
@@ -113,7 +116,7 @@ class Replay:
 
     def new_fleet(self) -> FleetState:
         """A FleetState for this recording, its series filled from the whole file."""
-        return FleetState(self.layout, record_series=False, series=self.series)
+        return FleetState(self.layout, record_series=False, follow_trials=False, series=self.series)
 
     def log_time(self, position: float) -> int:
         """The log time [ns] of trial time ``position`` [s]; the file's end at the span's end."""
@@ -163,6 +166,24 @@ class Replay:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _check_finished(handle: IO[bytes], path: Path) -> None:
+    """UserError unless the file starts and ends with the MCAP magic, as a finished recording
+    does (one cut off by a crash, or still being written, has no end: salvage it)."""
+    size = handle.seek(0, io.SEEK_END)
+    handle.seek(0)
+    if handle.read(len(MAGIC)) != MAGIC:
+        raise UserError(f"--replay: {path} is not an MCAP file (no MCAP magic at its start)")
+    if size <= len(MAGIC):
+        raise UserError(f"--replay: {path} holds nothing after the MCAP magic; no trial to show")
+    handle.seek(size - len(MAGIC))
+    if handle.read(len(MAGIC)) != MAGIC:
+        raise UserError(
+            f"--replay: {path} is cut off (it does not end as a finished recording); "
+            f"`cohesive record --salvage {path}` writes a replayable copy of what is whole"
+        )
+    handle.seek(0)
 
 
 def _fleet_of(topics: list[str]) -> str:

@@ -42,8 +42,3 @@ class Series:
         stride = max(1, -(-end // max(points, 1)))
         picked = rows[end - 1 :: -stride][::-1] if end else rows[:0]
         return np.ascontiguousarray(picked)
-
-    @property
-    def last_time(self) -> float | None:
-        """Time of the newest row [s], None when empty."""
-        return float(self._rows[self.count - 1, 0]) if self.count else None
