@@ -32,7 +32,7 @@ def test_demo_runs_both_laws_watched_and_recorded(tmp_path: Path) -> None:
     out = tmp_path / "demo"
     done = subprocess.run(
         [sys.executable, "-m", "cohesive.cli", "demo", "--duration", "4", "--port", str(port),
-         "--out", str(out), "--listen", free_endpoint()],
+         "--out", str(out), "--listen", free_endpoint(), "--view-exit"],
         capture_output=True, text=True, timeout=240,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr
@@ -57,8 +57,8 @@ def test_up_announces_its_viewer() -> None:
     port = _free_port()
     done = subprocess.run(
         [sys.executable, "-m", "cohesive.cli", "up", "scenarios/paper.toml", "--clock",
-         "lockstep", "--duration", "1", "--view", str(port), "--json", "--listen",
-         free_endpoint()],
+         "lockstep", "--duration", "1", "--view", str(port), "--view-exit", "--json",
+         "--listen", free_endpoint()],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr

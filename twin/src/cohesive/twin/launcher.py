@@ -25,6 +25,7 @@ import numpy as np
 import zenoh
 
 from cohesive.protocols import keys
+from cohesive.protocols.errors import UserError
 from cohesive.protocols.messages import (
     Command,
     Health,
@@ -47,6 +48,8 @@ RECORDER_READY = "cohesive record: recording"
 """How ``cohesive record`` starts the line it prints once subscribed."""
 VIEWER_READY = "cohesive view: serving"
 """How ``cohesive view`` starts the line with its URL."""
+VIEWER_MISTAKE = 2
+"""The exit code of ``cohesive view`` for a user's mistake (its port taken, say)."""
 STARTUP_TIMEOUT = 30.0
 """Seconds for every child to come up (16 agents importing numpy on 2 cores take a while)."""
 GRACE = 5.0
@@ -80,6 +83,16 @@ class Observed:
 
 
 @dataclass(frozen=True)
+class Viewing:
+    """The live viewer of a trial (``cohesive view``)."""
+
+    port: int | None = None
+    """Its HTTP port (0: any free one); None: the viewer's default (8080 or the next free)."""
+    exit_with_trial: bool = False
+    """End it with the trial; else ``close`` leaves it open for ``hold_viewer``."""
+
+
+@dataclass(frozen=True)
 class Plan:
     """What to launch."""
 
@@ -99,8 +112,8 @@ class Plan:
     """The emulator's rig file."""
     record: str | None = None
     """An MCAP file to record the whole trial into."""
-    view_port: int | None = None
-    """Serve the live viewer on this HTTP port (0: any free one); None: no viewer."""
+    view: Viewing | None = None
+    """Watch the trial live in the browser; None: no viewer."""
 
     @property
     def hardware(self) -> list[str]:
@@ -165,6 +178,30 @@ def wait_for_line(child: Child, ready: str) -> str:
         time.sleep(0.05)  # polling the child's log, bounded by STARTUP_TIMEOUT
 
 
+def start_viewer(argv: list[str], logs: Path, flag: str) -> tuple[Child, str]:
+    """Start ``cohesive view`` (``argv``) and wait for its URL. A mistake the viewer reports
+    (exit code VIEWER_MISTAKE: its port taken, say) is a UserError naming ``flag``; any other
+    failure a LaunchError. The viewer is ended when it does not come up."""
+    child = Child("viewer", argv, logs)
+    try:
+        return child, wait_for_line(child, VIEWER_READY)
+    except LaunchError:
+        child.end()
+        if child.process.returncode == VIEWER_MISTAKE:
+            said = child.tail(1).removeprefix("cohesive view: error: ").removeprefix("--port: ")
+            raise UserError(f"{flag}: {said}") from None
+        raise
+
+
+def hold_open(viewer: Child, url: str, announce: Callable[[str], None]) -> None:
+    """Leave the viewer open after the trial: say so, and return once it exits or at Ctrl-C
+    (SIGTERM too, inside ``interrupt_on_sigterm``). The caller ends it."""
+    if viewer.process.poll() is None:
+        announce(f"viewer: still open at {url} (Ctrl-C to close the viewer)")
+        with contextlib.suppress(KeyboardInterrupt):
+            viewer.process.wait()
+
+
 def _command_argv(command: str, plan: Plan, endpoint: str, fleet: str) -> list[str]:
     argv = [sys.executable, "-m", "cohesive.cli", command, plan.scenario_path]
     argv += ["--clock", plan.clock, "--law", plan.law, "--connect", endpoint, "--fleet", fleet]
@@ -202,6 +239,8 @@ class Launcher:
         self._session: zenoh.Session | None = None
         self._entities: list[Any] = []
         self._recorder_summary = ""
+        self._viewer: Child | None = None
+        self._viewer_url = ""
 
     # --- network observation ------------------------------------------------------------
 
@@ -358,8 +397,8 @@ class Launcher:
         realtime = plan.clock == "realtime"
         if plan.record:
             self._start_recorder(logs, plan.record)
-        if plan.view_port is not None:
-            self._start_viewer(logs, plan.view_port)
+        if plan.view is not None:
+            self._start_viewer(logs, plan.view.port)
         ports = dict(plan.serial)
         if plan.emulate:
             ports.update(self._start_emulator(logs))
@@ -437,14 +476,31 @@ class Launcher:
         self.progress(f"starting the recorder ({path})")
         self._start_until("recorder", argv, logs, RECORDER_READY)
 
-    def _start_viewer(self, logs: Path, port: int) -> None:
+    def _start_viewer(self, logs: Path, port: int | None) -> None:
         """Start ``cohesive view`` on the trial and announce its URL once it serves."""
-        argv = [sys.executable, "-m", "cohesive.cli", "view", "--port", str(port)]
+        argv = [sys.executable, "-m", "cohesive.cli", "view"]
+        argv += [] if port is None else ["--port", str(port)]
         argv += ["--scenario", self.plan.scenario_path]
         argv += ["--connect", self.endpoint, "--fleet", self.fleet]
         self.progress("starting the viewer")
-        line = self._start_until("viewer", argv, logs, VIEWER_READY)
-        self.announce(f"viewer: {line}")
+        self._viewer, self._viewer_url = start_viewer(argv, logs, "--view")
+        self.children.append(self._viewer)
+        self.announce(f"viewer: {self._viewer_url}")
+
+    def _keeps_viewer(self) -> bool:
+        view = self.plan.view
+        return self._viewer is not None and view is not None and not view.exit_with_trial
+
+    def hold_viewer(self) -> None:
+        """After ``close``: a viewer left open stays until it exits or Ctrl-C (``hold_open``);
+        returns at once without one. ``end_viewer`` ends it."""
+        if self._viewer is not None and self._keeps_viewer():
+            hold_open(self._viewer, self._viewer_url, self.announce)
+
+    def end_viewer(self) -> None:
+        """End the viewer if it runs (every exit path)."""
+        if self._viewer is not None:
+            self._viewer.end()
 
     def _start_until(self, name: str, argv: list[str], logs: Path, ready: str) -> str:
         """Start a helper process, wait for its ``ready`` line, and return the rest of it."""
@@ -494,11 +550,14 @@ class Launcher:
         return counts
 
     def close(self) -> None:
-        """Stop the robots, end every child and close the router (every exit path)."""
+        """Stop the robots, end every child but a viewer left open (``Viewing``) and close the
+        router (every exit path)."""
         if self._session is not None:
             with contextlib.suppress(zenoh.ZError):
                 operator.send(self._session, self.fleet, Command(kind="stop"))
         for child in reversed(self.children):
+            if child is self._viewer and self._keeps_viewer():
+                continue
             child.end()
             if child.name == "recorder":
                 self._recorder_summary = child.tail(1)

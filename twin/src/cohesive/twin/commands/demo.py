@@ -6,12 +6,13 @@ the baseline law and then the cohesive DSR law, each with the recorder on, and p
 comparison of the two recordings with `cohesive report`. The viewer, recorder and report are
 the viewer package's commands, run as processes: they observe, the demo drives. No hardware is
 needed. The recordings and the report's figures stay in --out; `cohesive view --replay
-DIR/dsr.mcap` plays one again.
-Ctrl-C ends every process.
+DIR/dsr.mcap` plays one again. The viewer stays open after Table I until Ctrl-C (--view-exit:
+the demo ends with the table). Ctrl-C ends every process.
 
 examples:
   cohesive demo
   cohesive demo --duration 60 --port 8081 --out demo
+  cohesive demo --duration 10 --view-exit
 """
 
 from __future__ import annotations
@@ -39,7 +40,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--duration", type=float, default=DURATION, metavar="S", help="seconds per law"
     )
-    parser.add_argument("--port", type=int, default=8080, help="the viewer's HTTP port")
+    parser.add_argument(
+        "--port",
+        type=int,
+        help="the viewer's HTTP port; a port that is taken is an error (default: 8080 or the "
+        "next free port)",
+    )
+    parser.add_argument(
+        "--view-exit",
+        action="store_true",
+        help="end the viewer with Table I (default: it stays open until Ctrl-C)",
+    )
     parser.add_argument(
         "--out", metavar="DIR", help="recordings and figures (default: cohesive-demo-<time>)"
     )
@@ -56,7 +67,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     from cohesive.protocols.session import network_options, open_session
     from cohesive.twin.commands.paper import scenario_path
     from cohesive.twin.commands.up import status_line
-    from cohesive.twin.launcher import VIEWER_READY, Child, LaunchError, Plan, wait_for_line
+    from cohesive.twin.launcher import LaunchError, Plan, hold_open, start_viewer
     from cohesive.twin.law_check import load_network
 
     if args.duration <= 0:
@@ -87,25 +98,30 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             record=str(recordings[kind]),
         )
 
-    with (
-        interrupt_on_sigterm(),
-        open_session(options, "router"),
-        tempfile.TemporaryDirectory(prefix="cohesive-demo-") as logs,
-    ):
-        argv = [sys.executable, "-m", "cohesive.cli", "view", "--port", str(args.port)]
+    with interrupt_on_sigterm(), tempfile.TemporaryDirectory(prefix="cohesive-demo-") as logs:
+        argv = [sys.executable, "-m", "cohesive.cli", "view"]
+        argv += [] if args.port is None else ["--port", str(args.port)]
         argv += ["--scenario", path, "--connect", endpoint, "--fleet", options.fleet]
-        viewer = Child("viewer", argv, Path(logs))
         try:
-            url = wait_for_line(viewer, VIEWER_READY)
-            announce(f"viewer: {url}  (open it in a browser; it follows both trials)")
-            code = _trials(plan_for, options, endpoint, progress, announce)
+            viewer, url = start_viewer(argv, Path(logs), "--port")
         except LaunchError as exc:
             print(f"cohesive demo: error: {exc}", file=sys.stderr)
             return 1
+        try:
+            announce(f"viewer: {url}  (open it in a browser; it follows both trials)")
+            with open_session(options, "router"):
+                code = _trials(plan_for, options, endpoint, progress, announce)
+            code = code or _table(recordings, folder, out)
+            out.flush()
+            if not args.view_exit:
+                hold_open(viewer, url, announce)
+            return code
         finally:
             viewer.end()
-    if code:
-        return code
+
+
+def _table(recordings: dict[str, Path], folder: Path, out: TextIO) -> int:
+    """Table I from the two recordings (`cohesive report`); its exit code."""
     compared = subprocess.run(
         [sys.executable, "-m", "cohesive.cli", "report", str(recordings["baseline"]),
          str(recordings["dsr"]), "--out", str(folder / "report")],

@@ -2,7 +2,8 @@
 the twin for the rest, then the same metrics as `cohesive sim`, from the observed network.
 
 The router listens on tcp/127.0.0.1:7447 unless --listen says otherwise, so a recorder or
-viewer started by hand joins the trial. Ctrl-C ends every process cleanly.
+viewer started by hand joins the trial. Ctrl-C ends every process cleanly. With --view the
+viewer stays open after the trial, until Ctrl-C (--view-exit: it ends with the trial).
 
 Hardware robots run real time, always as agent processes with the serial driver: --emulate
 starts `cohesive emulate` for them (ptys, rig physics), --serial ID=PORT uses real ports. Their
@@ -12,6 +13,7 @@ examples:
   cohesive up scenarios/paper.toml --clock lockstep --json
   cohesive up scenarios/paper.toml --clock lockstep --record trial.mcap
   cohesive up scenarios/paper.toml --duration 30 --view
+  cohesive up scenarios/paper.toml --clock lockstep --view 8081 --view-exit
   cohesive up scenarios/paper.toml --agents r1,r2 --clock realtime --duration 20
   cohesive up scenarios/paper.toml --emulate all --duration 20
   cohesive up scenarios/paper.toml --emulate r1,r2 --agents none
@@ -24,11 +26,14 @@ import argparse
 import json
 import sys
 from collections.abc import Callable
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 
 from cohesive.protocols.scenario import Scenario
 from cohesive.protocols.session import add_network_arguments
 from cohesive.twin.commands.flags import positive
+
+if TYPE_CHECKING:
+    from cohesive.twin.launcher import Launcher
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -47,10 +52,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--view",
         nargs="?",
-        const=8080,
+        const="default",
         type=int,
         metavar="PORT",
-        help="watch live in the browser (cohesive view; port 8080 or the next free one)",
+        help="watch live in the browser (cohesive view) on HTTP port PORT; a PORT that is taken "
+        "is an error (default: no viewer; --view alone: 8080 or the next free port)",
+    )
+    parser.add_argument(
+        "--view-exit",
+        action="store_true",
+        help="end the viewer with the trial (default: it stays open until Ctrl-C)",
     )
     add_hardware_arguments(parser)
     add_network_arguments(parser)
@@ -117,11 +128,14 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     """Run ``cohesive up``; returns the exit code."""
     from cohesive.agent.gains import check_law, file_origins
     from cohesive.agent.process import interrupt_on_sigterm
+    from cohesive.protocols.errors import UserError
     from cohesive.protocols.session import network_options
     from cohesive.twin.commands.twin import parse_ids
-    from cohesive.twin.launcher import Launcher, LaunchError, Plan
+    from cohesive.twin.launcher import Launcher, Plan, Viewing
     from cohesive.twin.law_check import load_network
 
+    if args.view_exit and args.view is None:
+        raise UserError("--view-exit: it ends the viewer of --view; give --view too")
     scenario, network = load_network(args.scenario)
     law = check_law(
         scenario.law, network.spectrum.modes(), scenario.dt, file_origins(args.scenario), args.law
@@ -142,7 +156,9 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         seed=args.seed,
         rig=args.rig,
         record=args.record,
-        view_port=args.view,
+        view=None
+        if args.view is None
+        else Viewing(None if args.view == "default" else args.view, args.view_exit),
     )
     tty = sys.stderr.isatty()
     progress = status_line(tty)
@@ -151,9 +167,23 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         print(f"\r{line:60}" if tty else line, file=sys.stderr, flush=True)
 
     launcher = Launcher(plan, network_options(args), progress, announce=announce)
+    with interrupt_on_sigterm():
+        try:
+            code = _trial(launcher, args, out, tty)
+            out.flush()
+            launcher.hold_viewer()
+            return code
+        finally:
+            launcher.end_viewer()
+
+
+def _trial(launcher: Launcher, args: argparse.Namespace, out: TextIO, tty: bool) -> int:
+    """Run the trial and print its metrics; 1 (after saying why) when it fails."""
+    from cohesive.twin.launcher import LaunchError
+
+    plan, scenario = launcher.plan, launcher.plan.scenario
     try:
-        with interrupt_on_sigterm():
-            metrics = launcher.run()
+        metrics = launcher.run()
     except LaunchError as exc:
         if tty:
             print(file=sys.stderr)
