@@ -18,7 +18,7 @@ import sys
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -189,32 +189,57 @@ def _one_line(outcome: Outcome, text: str) -> None:
     assert text in lines[0], outcome.err
 
 
+@pytest.fixture
+def taken_port() -> Iterator[int]:
+    """A loopback port something listens on for the test's duration."""
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        yield taken.getsockname()[1]
+
+
+MISTAKES = {
+    "missing": (("--replay", "{tmp}/missing.mcap"), "--replay: cannot read"),
+    "magic-only": (
+        ("--replay", "{tmp}/magic.mcap"),
+        "--replay: {tmp}/magic.mcap holds nothing after the MCAP magic",
+    ),
+    "cut-off": (
+        ("--replay", "{tmp}/cut.mcap"),
+        "--replay: {tmp}/cut.mcap is cut off (it does not end as a finished recording); "
+        "`cohesive record --salvage {tmp}/cut.mcap` writes a replayable copy",
+    ),
+    "bad-endpoint": (("--connect", "nonsense"), "--connect"),
+    "not-a-port": (("--port", "70000"), "--port: 70000 is not a port"),
+}
+"""Flags of `cohesive view` ({tmp}: the test's folder) and the text of the one line they give."""
+
+
+@pytest.mark.parametrize(("argv", "text"), MISTAKES.values(), ids=MISTAKES.keys())
 def test_view_mistakes_are_one_line_with_exit_2(
-    tmp_path: Path, cohesive: Callable[..., Outcome]
+    argv: tuple[str, ...], text: str, tmp_path: Path, cohesive: Callable[..., Outcome]
 ) -> None:
     data = _recording(tmp_path / "good.mcap")
     (tmp_path / "magic.mcap").write_bytes(data[:8])  # `head -c 8 good.mcap`
     (tmp_path / "cut.mcap").write_bytes(data[: len(data) * 2 // 3])
-    cut = str(tmp_path / "cut.mcap")
-    with socket.socket() as taken:
-        taken.bind(("127.0.0.1", 0))
-        taken.listen()
-        busy = taken.getsockname()[1]
-        for argv, text in [
-            (("--replay", str(tmp_path / "missing.mcap")), "--replay: cannot read"),
-            (("--replay", str(tmp_path / "magic.mcap")), "holds nothing after the MCAP magic"),
-            (("--replay", cut), f"is cut off (it does not end as a finished recording); "
-             f"`cohesive record --salvage {cut}`"),
-            (("--connect", "nonsense"), "--connect"),
-            (("--port", "70000"), "--port: 70000 is not a port"),
-            (("--port", str(busy)), f"--port: {busy} is in use on 127.0.0.1"),
-        ]:  # fmt: skip
-            _one_line(cohesive("view", "--port", "0", *argv), text)
+    outcome = cohesive("view", "--port", "0", *(arg.format(tmp=tmp_path) for arg in argv))
+    _one_line(outcome, text.format(tmp=tmp_path))
 
 
-def test_view_on_an_address_of_another_machine_is_one_line_with_exit_2() -> None:
+@pytest.mark.parametrize("where", ["host", "port"])
+def test_view_where_it_cannot_serve_is_one_line_with_exit_2(
+    where: str, tmp_path: Path, taken_port: int
+) -> None:
+    """An address of another machine (viser alone would hang), or a given port in use (viser
+    alone would take the next one)."""
+    _recording(tmp_path / "good.mcap")  # a replay: it reaches the HTTP server with no network
+    flags, text = {
+        "host": (["--host", "1.2.3.4"], "--host: cannot serve on 1.2.3.4"),
+        "port": (["--port", str(taken_port)], f"--port: {taken_port} is in use on 127.0.0.1"),
+    }[where]
     done = subprocess.run(
-        [sys.executable, "-m", "cohesive.cli", "view", "--host", "1.2.3.4"],
+        [sys.executable, "-m", "cohesive.cli", "view", "--replay", str(tmp_path / "good.mcap"),
+         *flags],
         capture_output=True, text=True, timeout=TIMEOUT, stdin=subprocess.DEVNULL,
     )  # fmt: skip
-    _one_line(Outcome(done.returncode, done.stdout, done.stderr), "--host: cannot serve on 1.2.3.4")
+    _one_line(Outcome(done.returncode, done.stdout, done.stderr), text)
