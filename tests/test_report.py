@@ -342,11 +342,11 @@ def test_a_trial_stopped_early_is_reported_cut_short_not_done(
     values = cohesive("report", str(stopped.path), "--json", "--out", str(tmp_path / "a")).json()
     assert (values["twin_phase"], values["twin_steps"], values["cut_short"]) == ("done", 4000, True)
 
-    # Done at its last step (lockstep), or within the second a real-time `up` leaves it.
-    for planned in (300, 333):
-        whole = make_recording(tmp_path / f"{planned}.mcap", "dsr", 300, twin_end=("done", planned))
-        outcome = cohesive("report", str(whole.path), "--out", str(tmp_path / "b"))
-        assert outcome.out.splitlines()[0].endswith("from step 0; twin done"), outcome.out
+    # Done 1 s before its planned end: within what a real-time `cohesive up` leaves its twin
+    # (at its last step, lockstep, see the recorded trial above).
+    whole = make_recording(tmp_path / "whole.mcap", "dsr", 300, twin_end=("done", 333))
+    outcome = cohesive("report", str(whole.path), "--out", str(tmp_path / "b"))
+    assert outcome.out.splitlines()[0].endswith("from step 0; twin done"), outcome.out
 
 
 def test_three_recordings_are_an_error_of_report_itself(
