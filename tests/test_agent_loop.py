@@ -53,7 +53,8 @@ def _command(transport: MemoryTransport, payload: bytes) -> None:
 
 def test_commands_are_validated_and_answered() -> None:
     loop, transport, _ = _loop("r1", ScriptedForce([]))
-    _command(transport, encode(Command(kind="goal", goal=(0.0, 0.5, 0.0))))
+    _command(transport, encode(Command(kind="goal", goal=(0.0, 0.3, 0.0))))
+    _command(transport, encode(Command(kind="goal", goal=(0.0, 0.5, 0.0), opening=True)))
     _command(transport, encode(Command(kind="goal", goal=(0.0, 50.0, 0.0))))
     _command(transport, b"\x93garbage")
     _command(transport, encode(Command(kind="set_law", law="baseline")))
@@ -61,9 +62,10 @@ def test_commands_are_validated_and_answered() -> None:
     _command(transport, encode(Command(kind="start")))
     loop.run_realtime()
     accepted = [reply.accepted for reply in transport.replies]
-    assert accepted == [True, False, False, True, False, True]
-    assert "outside the workspace" in transport.replies[1].reason
-    assert "not a Command" in transport.replies[2].reason
+    assert accepted == [False, True, False, False, True, False, True]
+    assert "trial not started yet" in transport.replies[0].reason
+    assert "outside the workspace" in transport.replies[2].reason
+    assert "not a Command" in transport.replies[3].reason
     assert loop.dropped["command"] == 1
     assert loop.controller.law.kind == "baseline"
     assert loop.source is not None

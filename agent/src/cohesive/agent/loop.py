@@ -21,7 +21,7 @@ from cohesive.agent.clock import Clock, FakeClock
 from cohesive.agent.controller import Controller, SourceFilter
 from cohesive.agent.drivers import Driver, HeldForce, Reading
 from cohesive.agent.transport import Inbound, Transport
-from cohesive.agent.validation import goal_problem, law_change_problem
+from cohesive.agent.validation import goal_problem, law_change_problem, opening_problem
 from cohesive.protocols.messages import (
     Command,
     CommandReply,
@@ -87,6 +87,8 @@ class AgentLoop:
         self._held_force = held_force
         self.stop_event = threading.Event()
         self.running = False
+        self.opened = False
+        """Whether the trial's opening goal has arrived; other goals wait for it."""
         self.fault = ""
         self.steps = 0
         self.dropped: Counter[str] = Counter() if dropped is None else dropped
@@ -127,9 +129,12 @@ class AgentLoop:
     def _apply(self, command: Command) -> str:
         """Apply a valid command; returns why it was refused, or "" when accepted."""
         if command.kind == "goal":
-            problem = goal_problem(command, self.scenario.workspace)
+            problem = goal_problem(command, self.scenario.workspace) or opening_problem(
+                command, self.opened
+            )
             if problem:
                 return problem
+            self.opened = True
             if self.source is not None and command.goal is not None:
                 self.source.goal = np.array(command.goal, dtype=np.float64)
             return ""

@@ -37,3 +37,12 @@ def law_change_problem(
     except GainError as exc:
         return str(exc)
     return ""
+
+
+NOT_STARTED = "trial not started yet: a goal is taken once the trial's own goal is out"
+
+
+def opening_problem(command: Command, opened: bool) -> str:
+    """Why a goal must wait: the trial's opening goal (``Command.opening``) has not arrived
+    yet, so this goal would be replaced by it; "" otherwise."""
+    return "" if command.opening or opened else f"goal: {NOT_STARTED}"

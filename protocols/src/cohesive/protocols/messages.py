@@ -102,6 +102,10 @@ class Command(Message, frozen=True, kw_only=True):
     """For "goal": the virtual source's displacement to move to [m; world frame]."""
     law: LawKind | None = None
     """For "set_law"."""
+    opening: bool = False
+    """For "goal": the trial's own first goal, which the launcher sends. Until a robot has it,
+    it refuses every other goal ("trial not started yet"), so an operator's goal is never
+    silently replaced by the trial's."""
 
 
 class CommandReply(Message, frozen=True, kw_only=True):

@@ -168,7 +168,7 @@ def wait_for_line(child: Child, ready: str) -> str:
 def _command_argv(command: str, plan: Plan, endpoint: str, fleet: str) -> list[str]:
     argv = [sys.executable, "-m", "cohesive.cli", command, plan.scenario_path]
     argv += ["--clock", plan.clock, "--law", plan.law, "--connect", endpoint, "--fleet", fleet]
-    return argv
+    return [*argv, "--opening-goal"]
 
 
 class Launcher:
@@ -377,7 +377,7 @@ class Launcher:
         twin_argv += ["--hardware", ",".join(plan.hardware) or "none"]
         self.children.append(Child("twin", twin_argv, logs))
         self._wait(self._twin_phase("ready"), "the twin", STARTUP_TIMEOUT)
-        goal = Command(kind="goal", goal=plan.scenario.trajectory.step)
+        goal = Command(kind="goal", goal=plan.scenario.trajectory.step, opening=True)
         first = 0
         if not realtime:
             self._command(session, goal)

@@ -20,7 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from cohesive.agent.clock import Clock
-from cohesive.agent.validation import goal_problem, law_change_problem
+from cohesive.agent.validation import goal_problem, law_change_problem, opening_problem
 from cohesive.protocols.messages import (
     Command,
     CommandReply,
@@ -90,6 +90,11 @@ class Twin:
         virtual = [k for k, rid in enumerate(network.ids) if rid not in self.agent_index]
         self.virtual = VirtualRobots(scenario, network, law, virtual)
         self.source = new_source(scenario)
+        self.robots_running = False
+        self.opened = False
+        """Whether the trial's opening goal has arrived (``Command.opening``)."""
+        """Whether the robots run their law, so the virtual source moves: set by a start, cleared
+        by a stop to the robots. The twin keeps y_d even when every leader is an agent."""
         self.positions = np.zeros((network.size, 3))
         still = np.zeros((len(virtual), 3))
         self.motion = Motion(still, still, clock.now(), 0.0)
@@ -168,20 +173,26 @@ class Twin:
         """Apply a command for the twin itself (start and stop the trial) or for the virtual
         robots (start and stop their law); returns why it was refused, or ""."""
         if command.kind == "goal":
-            problem = goal_problem(command, self.scenario.workspace)
+            problem = goal_problem(command, self.scenario.workspace) or opening_problem(
+                command, self.opened
+            )
             if problem or command.goal is None:
                 return problem
+            self.opened = True
             self.source.goal = np.array(command.goal, dtype=np.float64)
         elif command.kind == "start" and to_twin:
             self.started.set()
+            self.robots_running = True
         elif command.kind == "start":
             if not self.virtual.running:
                 self.virtual.controller.reset()
             self.virtual.running = True
+            self.robots_running = True
         elif command.kind == "stop" and to_twin:
             self.finished.set()
         elif command.kind == "stop":
             self.virtual.running = False
+            self.robots_running = False
         else:
             problem = law_change_problem(command, self.law, self._lambdas, self.scenario.dt)
             if problem or command.law is None:
@@ -244,7 +255,7 @@ class Twin:
             velocity = self.virtual.velocities(positions, forces, self.source.value)
             moved[self.virtual.indices] = positions[self.virtual.indices] + velocity * dt
             self._collect(m, moved, timeout)
-            if self.virtual.running:
+            if self.robots_running:
                 self.source.advance()
             positions = moved
         self.positions = positions
@@ -289,7 +300,7 @@ class Twin:
             with self.node.lock:
                 self.motion = Motion(positions[self.virtual.indices], velocity, now, dt)
             self._publish(index, now - start, positions, forces)
-            if self.virtual.running:
+            if self.robots_running:
                 self.source.advance()
 
     def answer_sensing(self, query: Any) -> None:

@@ -7,6 +7,7 @@ Works on trial summaries, the JSON objects of ``cohesive sim --json`` (keys ``la
 
 from __future__ import annotations
 
+import unicodedata
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -56,16 +57,26 @@ def _rows(summaries: Sequence[Summary]) -> list[tuple[str, list[str]]]:
     return rows
 
 
+def display_width(text: str) -> int:
+    """Columns ``text`` takes on a terminal: combining marks (the bar of D̄) take none."""
+    return sum(not unicodedata.combining(c) for c in text)
+
+
+def pad(text: str, width: int) -> str:
+    """``text`` left-aligned in ``width`` terminal columns."""
+    return text + " " * max(width - display_width(text), 0)
+
+
 def text_table(summaries: Sequence[Summary]) -> str:
     """One column per summary; with two (baseline, DSR), a reduction column too."""
-    header = f"{'':26}" + "".join(f"{COLUMN_NAMES.get(s['law'], s['law']):>15}" for s in summaries)
+    header = pad("", 26) + "".join(f"{COLUMN_NAMES.get(s['law'], s['law']):>15}" for s in summaries)
     if len(summaries) == 2:
         header += f"{'reduction':>12}"
     widths = [15] * len(summaries) + [12]
     lines = [header]
     for label, cells in _rows(summaries):
         lines.append(
-            f"{label:26}" + "".join(f"{c:>{w}}" for c, w in zip(cells, widths, strict=False))
+            pad(label, 26) + "".join(f"{c:>{w}}" for c, w in zip(cells, widths, strict=False))
         )
     return "\n".join(lines) + "\n"
 

@@ -17,6 +17,7 @@ examples:
 from __future__ import annotations
 
 import argparse
+import sys
 from typing import TextIO
 
 from cohesive.protocols.session import add_network_arguments
@@ -50,9 +51,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="serial: add the twin's emulated force from springs to virtual robots",
     )
-    parser.add_argument("--clock", choices=["realtime", "lockstep"], default="realtime")
-    parser.add_argument("--law", choices=["baseline", "dsr"], help="default: the scenario's")
+    add_trial_arguments(parser)
     add_network_arguments(parser)
+
+
+CLOCK_HELP = (
+    "realtime: every process ticks on its own monotonic clock every δt; lockstep: the twin is "
+    "the clock and each step waits for every robot (soft robots only; fast and exact) "
+    "(default: realtime)"
+)
+
+
+def add_trial_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags that a process of one trial takes (``agent`` and ``twin``)."""
+    parser.add_argument(
+        "--clock", choices=["realtime", "lockstep"], default="realtime", help=CLOCK_HELP
+    )
+    parser.add_argument(
+        "--law", choices=["baseline", "dsr"], help="the law to run (default: the scenario's)"
+    )
+    parser.add_argument(
+        "--opening-goal",
+        action="store_true",
+        help="refuse goals until the trial's own opening goal arrives, so that none is "
+        "silently replaced by it (cohesive up starts its processes so)",
+    )
 
 
 def run(args: argparse.Namespace, out: TextIO) -> int:
@@ -114,6 +137,13 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         ):
             loop = AgentLoop(
                 scenario, args.robot, law, lambdas, driver, clock, transport, held, dropped
+            )
+            loop.opened = not args.opening_goal
+            print(
+                f"cohesive agent: {args.robot} ({args.driver}, {args.clock}) on fleet "
+                f"{options.fleet!r}: at rest, waiting for a start command (cohesive up)",
+                file=sys.stderr,
+                flush=True,
             )
             gc.freeze()  # what start-up allocated is never collected: shorter pauses in the loop
             with stop_on_signals(loop.stop):

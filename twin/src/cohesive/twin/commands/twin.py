@@ -16,6 +16,7 @@ import argparse
 import sys
 from typing import TextIO
 
+from cohesive.agent.commands.agent import add_trial_arguments
 from cohesive.protocols.session import add_network_arguments
 from cohesive.twin.commands.flags import positive
 
@@ -26,7 +27,6 @@ DISCOVERY = 1.0
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cohesive twin``."""
     parser.add_argument("scenario", metavar="SCENARIO", help="scenario file (TOML)")
-    parser.add_argument("--clock", choices=["realtime", "lockstep"], default="realtime")
     parser.add_argument(
         "--agents",
         metavar="IDS",
@@ -39,10 +39,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="agents that are hardware robots: ID,ID… or none; their springs to each other are "
         "measured, and the twin emulates only springs to the others (coupling force)",
     )
-    parser.add_argument("--law", choices=["baseline", "dsr"], help="default: the scenario's")
-    parser.add_argument("--duration", type=positive, metavar="S", help="default: the file's")
+    add_trial_arguments(parser)
     parser.add_argument(
-        "--timeout", type=positive, default=10.0, metavar="S", help="wait for agents [s]"
+        "--duration",
+        type=positive,
+        metavar="S",
+        help="trial length [s] (default: the scenario's trajectory.duration)",
+    )
+    parser.add_argument(
+        "--timeout",
+        type=positive,
+        default=10.0,
+        metavar="S",
+        help="how long to wait for the agents' tokens, and in lockstep for each step [s] "
+        "(default: 10)",
     )
     add_network_arguments(parser)
 
@@ -101,11 +111,15 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         clock = MonotonicClock()
         with TwinNode(session, options.fleet, virtual, clock, args.clock == "lockstep") as node:
             twin = Twin(scenario, network, law, agents, node, clock, steps, hardware)
+            twin.opened = not args.opening_goal
             node.serve_sensing(twin.answer_sensing)
             with stop_on_signals(twin.finished.set):
                 try:
+                    if agents:
+                        _say(f"waiting up to {args.timeout:g} s for {_listed(agents)}")
                     twin.wait_for_agents(args.timeout)
                     twin.status("ready")
+                    _say(f"ready ({len(virtual)} virtual): waiting for a start command")
                     twin.wait_for_start()
                     twin.status("running")
                     if args.clock == "lockstep":
@@ -118,3 +132,14 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
                     return 1
                 twin.status("done")
     return 0
+
+
+def _say(text: str) -> None:
+    print(f"cohesive twin: {text}", file=sys.stderr, flush=True)
+
+
+def _listed(ids: list[str], most: int = 8) -> str:
+    """ "agents r1, r2" or, past ``most`` ids, "1000 agents (r1, r2, … r1000)"."""
+    if len(ids) <= most:
+        return f"agent{'s' if len(ids) > 1 else ''} {', '.join(ids)}"
+    return f"{len(ids)} agents ({', '.join(ids[:2])}, … {ids[-1]})"
