@@ -21,7 +21,12 @@ from cohesive.agent.clock import Clock, FakeClock
 from cohesive.agent.controller import Controller, SourceFilter
 from cohesive.agent.drivers import Driver, HeldForce, Reading
 from cohesive.agent.transport import Inbound, Transport
-from cohesive.agent.validation import goal_problem, law_change_problem, opening_problem
+from cohesive.agent.validation import (
+    goal_problem,
+    law_change_problem,
+    opening_problem,
+    stopped_problem,
+)
 from cohesive.protocols.messages import (
     Command,
     CommandReply,
@@ -89,6 +94,8 @@ class AgentLoop:
         self.running = False
         self.opened = False
         """Whether the trial's opening goal has arrived; other goals wait for it."""
+        self.stopped = False
+        """Whether a stop command ended the trial; later goals and starts are refused."""
         self.fault = ""
         self.steps = 0
         self.dropped: Counter[str] = Counter() if dropped is None else dropped
@@ -128,6 +135,8 @@ class AgentLoop:
 
     def _apply(self, command: Command) -> str:
         """Apply a valid command; returns why it was refused, or "" when accepted."""
+        if problem := stopped_problem(command, self.stopped):
+            return problem
         if command.kind == "goal":
             problem = goal_problem(command, self.scenario.workspace) or opening_problem(
                 command, self.opened
@@ -145,6 +154,7 @@ class AgentLoop:
             return ""
         if command.kind == "stop":
             self.running = False
+            self.stopped = True
             self._hold()
             return ""
         problem = law_change_problem(command, self.controller.law, self._lambdas, self.scenario.dt)

@@ -46,3 +46,11 @@ def opening_problem(command: Command, opened: bool) -> str:
     """Why a goal must wait: the trial's opening goal (``Command.opening``) has not arrived
     yet, so this goal would be replaced by it; "" otherwise."""
     return "" if command.opening or opened else f"goal: {NOT_STARTED}"
+
+
+STOPPED = "stopped by operator: the trial is over; run a new one"
+
+
+def stopped_problem(command: Command, stopped: bool) -> str:
+    """Why a goal or start is refused after a stop command ended the trial; "" otherwise."""
+    return f"{command.kind}: {STOPPED}" if stopped and command.kind in ("goal", "start") else ""

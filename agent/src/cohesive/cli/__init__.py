@@ -14,6 +14,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 from types import ModuleType
+from typing import NoReturn
 
 from cohesive.protocols.errors import UserError
 
@@ -43,12 +44,14 @@ EXIT_INTERRUPTED = 130
 
 def build_parser() -> tuple[argparse.ArgumentParser, dict[str, ModuleType]]:
     """The full parser, and the command modules that could be imported."""
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="cohesive",
         description="Communication-free cohesive transport of a flexible object by a robot team, "
         "with the cohesive DSR law (Gombo, Tiwari and Devasia). SI units throughout.",
     )
-    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    subparsers = parser.add_subparsers(
+        dest="command", metavar="COMMAND", required=True, parser_class=_Parser
+    )
     modules: dict[str, ModuleType] = {}
     for name, (module_name, summary) in COMMANDS.items():
         try:
@@ -65,8 +68,15 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, ModuleType]]:
     return parser, modules
 
 
-class _Formatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
-    """Keep the command docstrings' layout and show defaults."""
+class _Formatter(argparse.RawDescriptionHelpFormatter):
+    """Keep the command docstrings' layout; each flag's help states its unit and default."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """A parser whose mistakes are one line on stderr, exit code 2, pointing at --help."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USER_ERROR, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -151,7 +151,8 @@ class Snapshot(Message, frozen=True, kw_only=True):
     """Virtual-source displacement y_d [m; world frame]."""
 
 
-Phase = Literal["ready", "running", "done", "failed"]
+Phase = Literal["ready", "running", "done", "stopped", "failed"]
+"""A trial's course: "stopped" is a trial ended early by a stop command or a signal."""
 
 
 class TwinStatus(Message, frozen=True, kw_only=True):

@@ -24,6 +24,7 @@ from typing import Any, Literal, TypeVar
 import numpy as np
 import zenoh
 
+from cohesive.agent.validation import STOPPED
 from cohesive.protocols import keys
 from cohesive.protocols.messages import (
     Command,
@@ -38,6 +39,7 @@ from cohesive.protocols.scenario import Scenario
 from cohesive.protocols.session import NetworkOptions, open_session
 from cohesive.twin import operator
 from cohesive.twin.metrics import TrialMetrics
+from cohesive.twin.runtime import STOPPED_BY_OPERATOR
 
 M = TypeVar("M", bound=Message)
 
@@ -59,6 +61,18 @@ VERDICT_WAIT = 1.0
 
 class LaunchError(RuntimeError):
     """The trial failed; the message says which robot or process and why."""
+
+
+class TrialStoppedError(LaunchError):
+    """The trial ended early, by a stop command or a signal to the twin; ``metrics`` cover the
+    steps done until then (None when it stopped before its first measured step)."""
+
+    def __init__(self, reason: str, metrics: TrialMetrics | None, planned: int) -> None:
+        super().__init__(reason)
+        self.reason = reason
+        self.metrics = metrics
+        self.planned = planned
+        """The steps the trial was to run."""
 
 
 @dataclass
@@ -202,6 +216,8 @@ class Launcher:
         self._session: zenoh.Session | None = None
         self._entities: list[Any] = []
         self._recorder_summary = ""
+        self._planned = 0
+        """Steps the trial is to run, once ``run`` has begun."""
 
     # --- network observation ------------------------------------------------------------
 
@@ -307,6 +323,7 @@ class Launcher:
                 return
             if problem:
                 raise LaunchError(problem)
+            self._raise_if_stopped(0, 0)
             self._check_children()
             if time.monotonic() > deadline:
                 raise LaunchError(f"timed out after {timeout:g} s waiting for {what}")
@@ -336,6 +353,8 @@ class Launcher:
     def _command(self, session: zenoh.Session, command: Command) -> None:
         replies = operator.send(session, self.fleet, command)
         refused = [r for r in replies if not r.accepted]
+        if any(STOPPED in r.reason for r in refused):
+            raise TrialStoppedError(STOPPED_BY_OPERATOR, None, self._planned)
         if refused:
             raise LaunchError(f"{refused[0].robot} refused {command.kind}: {refused[0].reason}")
         answered = {r.robot for r in replies}
@@ -354,7 +373,7 @@ class Launcher:
         logs = Path(self._logs.name)
         plan = self.plan
         dt = plan.scenario.dt
-        steps = max(1, round(plan.duration / dt))
+        steps = self._planned = max(1, round(plan.duration / dt))
         realtime = plan.clock == "realtime"
         if plan.record:
             self._start_recorder(logs, plan.record)
@@ -400,6 +419,7 @@ class Launcher:
         while True:
             if realtime and self._snapshots_from(last)() == "":
                 break
+            self._raise_if_stopped(first, steps)
             status = self._twin_phase("done")()
             if status == "":
                 break
@@ -416,6 +436,19 @@ class Launcher:
         # "done" and the last snapshot travel on different keys, in no guaranteed order.
         self._wait(self._snapshots_from(last), "the last snapshot", GRACE)
         return self._metrics(first, steps)
+
+    def _raise_if_stopped(self, first: int, steps: int) -> None:
+        """TrialStoppedError, with the metrics of the steps done, once the twin says "stopped"."""
+        with self.observed.lock:
+            status = self.observed.status
+            seen = set(self.observed.snapshots)
+        if status is None or status.phase != "stopped":
+            return
+        done = first
+        while done + 1 in seen and done + 1 <= first + steps:
+            done += 1
+        metrics = self._metrics(first, done - first) if done > first else None
+        raise TrialStoppedError(status.reason, metrics, self._planned)
 
     def _start_emulator(self, logs: Path) -> dict[str, str]:
         """Start ``cohesive emulate`` for the emulated robots; their ports once it is ready."""
@@ -499,8 +532,9 @@ class Launcher:
             with contextlib.suppress(zenoh.ZError):
                 operator.send(self._session, self.fleet, Command(kind="stop"))
         for child in reversed(self.children):
+            was_running = child.process.poll() is None
             child.end()
-            if child.name == "recorder":
+            if child.name == "recorder" and was_running:
                 self._recorder_summary = child.tail(1)
         for entity in self._entities:
             entity.undeclare()

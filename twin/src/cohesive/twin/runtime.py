@@ -20,7 +20,12 @@ import numpy as np
 import numpy.typing as npt
 
 from cohesive.agent.clock import Clock
-from cohesive.agent.validation import goal_problem, law_change_problem, opening_problem
+from cohesive.agent.validation import (
+    goal_problem,
+    law_change_problem,
+    opening_problem,
+    stopped_problem,
+)
 from cohesive.protocols.messages import (
     Command,
     CommandReply,
@@ -58,6 +63,9 @@ class Motion:
     velocity: Array
     since: float
     duration: float
+
+
+STOPPED_BY_OPERATOR = "stopped by operator"
 
 
 class Twin:
@@ -100,6 +108,8 @@ class Twin:
         self.motion = Motion(still, still, clock.now(), 0.0)
         self.started = threading.Event()
         self.finished = threading.Event()
+        self.stop_reason = ""
+        """Why the trial ended before its last step ("" while it has not)."""
         self._lambdas = network.spectrum.modes()
         self._rows = network.laplacian.tocsr()
         self._slot = np.full(network.size, -1, dtype=np.intp)
@@ -172,6 +182,8 @@ class Twin:
     def _apply(self, command: Command, to_twin: bool) -> str:
         """Apply a command for the twin itself (start and stop the trial) or for the virtual
         robots (start and stop their law); returns why it was refused, or ""."""
+        if problem := stopped_problem(command, bool(self.stop_reason)):
+            return problem
         if command.kind == "goal":
             problem = goal_problem(command, self.scenario.workspace) or opening_problem(
                 command, self.opened
@@ -189,16 +201,23 @@ class Twin:
             self.virtual.running = True
             self.robots_running = True
         elif command.kind == "stop" and to_twin:
+            self.stop_reason = STOPPED_BY_OPERATOR
             self.finished.set()
         elif command.kind == "stop":
             self.virtual.running = False
             self.robots_running = False
+            self.stop_reason = STOPPED_BY_OPERATOR
         else:
             problem = law_change_problem(command, self.law, self._lambdas, self.scenario.dt)
             if problem or command.law is None:
                 return problem
             self.virtual.controller.set_law(command.law)
         return ""
+
+    def interrupt(self) -> None:
+        """End the trial early on a signal (any thread)."""
+        self.stop_reason = self.stop_reason or "the twin was interrupted"
+        self.finished.set()
 
     def wait_for_start(self) -> None:
         """Answer commands until a start command arrives (or a stop ends the trial early)."""

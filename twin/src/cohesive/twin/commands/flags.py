@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+from collections.abc import Callable
+from pathlib import Path
 
 
 def positive(value: str) -> float:
@@ -26,3 +29,23 @@ def whole(value: str) -> int:
     if number < 0:
         raise argparse.ArgumentTypeError(f"{value!r}: allowed is a whole number ≥ 0")
     return number
+
+
+def output_file(*suffixes: str) -> Callable[[str], str]:
+    """A file to write later, checked now: its folder exists and is writable, and its name ends
+    with one of ``suffixes`` (any name when none are given)."""
+
+    def check(value: str) -> str:
+        path = Path(value)
+        if suffixes and path.suffix.lower() not in suffixes:
+            raise argparse.ArgumentTypeError(
+                f"{value!r}: allowed is a file name ending in {' or '.join(suffixes)}"
+            )
+        folder = path.parent if str(path.parent) else Path(".")
+        if not folder.is_dir():
+            raise argparse.ArgumentTypeError(f"{value!r}: folder {str(folder)!r} does not exist")
+        if not os.access(folder, os.W_OK):
+            raise argparse.ArgumentTypeError(f"{value!r}: folder {str(folder)!r} is not writable")
+        return value
+
+    return check

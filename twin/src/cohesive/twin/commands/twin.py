@@ -19,6 +19,7 @@ from typing import TextIO
 from cohesive.agent.commands.agent import add_trial_arguments
 from cohesive.protocols.session import add_network_arguments
 from cohesive.twin.commands.flags import positive
+from cohesive.twin.commands.lines import id_list
 
 DISCOVERY = 1.0
 """Without --agents, seconds spent listening for agents' tokens before the trial starts."""
@@ -113,10 +114,10 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             twin = Twin(scenario, network, law, agents, node, clock, steps, hardware)
             twin.opened = not args.opening_goal
             node.serve_sensing(twin.answer_sensing)
-            with stop_on_signals(twin.finished.set):
+            with stop_on_signals(twin.interrupt):
                 try:
                     if agents:
-                        _say(f"waiting up to {args.timeout:g} s for {_listed(agents)}")
+                        _say(f"waiting up to {args.timeout:g} s for agents: {id_list(agents)}")
                     twin.wait_for_agents(args.timeout)
                     twin.status("ready")
                     _say(f"ready ({len(virtual)} virtual): waiting for a start command")
@@ -130,16 +131,13 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
                     twin.status("failed", str(exc))
                     print(f"cohesive twin: error: {exc}", file=sys.stderr)
                     return 1
-                twin.status("done")
+                if twin.stop_reason:
+                    twin.status("stopped", twin.stop_reason)
+                    _say(twin.stop_reason)
+                else:
+                    twin.status("done")
     return 0
 
 
 def _say(text: str) -> None:
     print(f"cohesive twin: {text}", file=sys.stderr, flush=True)
-
-
-def _listed(ids: list[str], most: int = 8) -> str:
-    """ "agents r1, r2" or, past ``most`` ids, "1000 agents (r1, r2, … r1000)"."""
-    if len(ids) <= most:
-        return f"agent{'s' if len(ids) > 1 else ''} {', '.join(ids)}"
-    return f"{len(ids)} agents ({', '.join(ids[:2])}, … {ids[-1]})"

@@ -8,6 +8,12 @@ Hardware robots run real time, always as agent processes with the serial driver:
 starts `cohesive emulate` for them (ptys, rig physics), --serial ID=PORT uses real ports. Their
 springs to each other are physical; springs to the other robots are emulated by the twin.
 
+A goal sent (cohesive goal) before the trial's own goal is out is refused: "trial not started
+yet". cohesive stop ends the trial early: up says so and prints the metrics of the steps done.
+
+exit codes: 0 the trial ran to its end; 1 it failed (the line names the robot or process and
+why); 2 a mistake in a flag or file; 4 stopped early by cohesive stop; 130 interrupted (Ctrl-C).
+
 examples:
   cohesive up scenarios/paper.toml --clock lockstep --json
   cohesive up scenarios/paper.toml --clock lockstep --record trial.mcap
@@ -24,25 +30,55 @@ import argparse
 import json
 import sys
 from collections.abc import Callable
-from typing import TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 from cohesive.protocols.scenario import Scenario
 from cohesive.protocols.session import add_network_arguments
-from cohesive.twin.commands.flags import positive
+from cohesive.twin.commands.flags import output_file, positive
+from cohesive.twin.commands.lines import id_list
+
+if TYPE_CHECKING:
+    from cohesive.twin.launcher import Launcher, Plan, TrialStoppedError
+    from cohesive.twin.metrics import TrialMetrics
+
+EXIT_FAILED = 1
+"""The trial failed: the line says which robot or process, and why."""
+EXIT_STOPPED = 4
+"""A stop command (cohesive stop) or a signal to the twin ended the trial early."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cohesive up``."""
     parser.add_argument("scenario", metavar="SCENARIO", help="scenario file (TOML)")
     parser.add_argument(
-        "--agents", default="all", metavar="all|none|ID,ID…", help="robots run as processes"
+        "--agents",
+        default="all",
+        metavar="all|none|ID,ID…",
+        help="robots run as agent processes; the twin simulates the rest (default: all)",
     )
-    parser.add_argument("--clock", choices=["lockstep", "realtime"], default="realtime")
-    parser.add_argument("--law", choices=["baseline", "dsr"], help="default: the scenario's")
-    parser.add_argument("--duration", type=positive, metavar="S", help="default: the file's")
+    parser.add_argument(
+        "--clock",
+        choices=["lockstep", "realtime"],
+        default="realtime",
+        help="realtime: every process on its own clock, the trial lasts --duration; lockstep: "
+        "the twin is the clock, as fast as the processes go, equal to cohesive sim "
+        "(default: realtime)",
+    )
+    parser.add_argument(
+        "--law", choices=["baseline", "dsr"], help="the law to run (default: the scenario's)"
+    )
+    parser.add_argument(
+        "--duration",
+        type=positive,
+        metavar="S",
+        help="trial length [s] (default: the scenario's trajectory.duration)",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument(
-        "--record", metavar="FILE.mcap", help="record every message of the trial (cohesive record)"
+        "--record",
+        type=output_file(".mcap"),
+        metavar="FILE.mcap",
+        help="record every message of the trial (cohesive record)",
     )
     parser.add_argument(
         "--view",
@@ -68,8 +104,14 @@ def add_hardware_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="ID=PORT",
         help="a robot on a real serial port (repeat per robot)",
     )
-    parser.add_argument("--rig", metavar="RIG.toml", help="--emulate: the true rig")
-    parser.add_argument("--seed", type=int, help="--emulate: the noise seed")
+    parser.add_argument(
+        "--rig",
+        metavar="RIG.toml",
+        help="--emulate: the true rig's springs and hardware (default: the scenario's)",
+    )
+    parser.add_argument(
+        "--seed", type=int, help="--emulate: the sensor-noise seed (default: a fresh one)"
+    )
 
 
 def status_line(tty: bool) -> Callable[[str], None]:
@@ -119,7 +161,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     from cohesive.agent.process import interrupt_on_sigterm
     from cohesive.protocols.session import network_options
     from cohesive.twin.commands.twin import parse_ids
-    from cohesive.twin.launcher import Launcher, LaunchError, Plan
+    from cohesive.twin.launcher import Launcher, LaunchError, Plan, TrialStoppedError
     from cohesive.twin.law_check import load_network
 
     scenario, network = load_network(args.scenario)
@@ -151,56 +193,83 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         print(f"\r{line:60}" if tty else line, file=sys.stderr, flush=True)
 
     launcher = Launcher(plan, network_options(args), progress, announce=announce)
+    stopped: TrialStoppedError | None = None
     try:
         with interrupt_on_sigterm():
-            metrics = launcher.run()
+            metrics: TrialMetrics | None = launcher.run()
+    except TrialStoppedError as exc:
+        stopped, metrics = exc, exc.metrics
     except LaunchError as exc:
         if tty:
             print(file=sys.stderr)
         print(f"cohesive up: error: {exc}", file=sys.stderr)
-        return 1
+        return EXIT_FAILED
     finally:
         launcher.close()
         if launcher.recorder_summary():
             print(launcher.recorder_summary(), file=sys.stderr)
     if tty:
         print(file=sys.stderr)
+    if stopped is not None:
+        done = 0 if metrics is None else metrics.count - 1
+        print(
+            f"cohesive up: {stopped.reason} after {done} of {stopped.planned} steps"
+            + ("; the metrics below cover those" if metrics is not None else ""),
+            file=sys.stderr,
+        )
+    if metrics is not None:
+        summary = _summary(plan, scenario, metrics, launcher, stopped)
+        if args.json:
+            json.dump(summary, out)
+            out.write("\n")
+        else:
+            out.write(_text(plan, scenario, metrics, summary))
+    return 0 if stopped is None else EXIT_STOPPED
+
+
+def _summary(
+    plan: Plan,
+    scenario: Scenario,
+    metrics: TrialMetrics,
+    launcher: Launcher,
+    stopped: TrialStoppedError | None,
+) -> dict[str, Any]:
+    """The JSON object of ``cohesive up --json``."""
     observed = launcher.observed
-    virtual = [rid for rid in scenario.robot_ids if rid not in plan.agents]
-    summary = {
+    return {
         "law": plan.law,
         "max_deformation_m": float(metrics.deformation.max()),
         "max_force_n": float(metrics.largest_force.max()),
         "settling_time_s": metrics.settling_time,
         "max_speed_m_s": metrics.max_speed,
         "steps": metrics.count - 1,
+        "stopped": "" if stopped is None else stopped.reason,
         "clock": plan.clock,
         "agents": plan.agents,
         "hardware": plan.hardware,
-        "virtual": virtual,
+        "virtual": [rid for rid in scenario.robot_ids if rid not in plan.agents],
         "loop_jitter_p99_ms": observed.jitter_p99_ms,
         "sensing_age_p99_ms": observed.sensing_age_p99_ms,
         "dropped": launcher.dropped(),
     }
-    if args.json:
-        json.dump(summary, out)
-        out.write("\n")
-    else:
-        settled = metrics.settling_time
-        timing = (
-            f"  loop jitter p99        {observed.jitter_p99_ms:.3f} ms\n"
-            f"  sensing age p99        {observed.sensing_age_p99_ms:.3f} ms\n"
-            if plan.clock == "realtime"
-            else "  timing                 lockstep: the twin is the clock\n"
-        )
-        out.write(
-            f"{scenario.name}: {plan.clock} trial, law {plan.law}; agents: "
-            f"{', '.join(plan.agents) or 'none'}; virtual: {', '.join(virtual) or 'none'}\n"
-            f"  max deformation D̄      {summary['max_deformation_m']:.6f} m\n"
-            f"  max force f̄            {summary['max_force_n']:.6f} N\n"
-            f"  settling time (2 %)    "
-            + ("not settled" if settled is None else f"{settled:.2f} s")
-            + f"\n  max speed              {metrics.max_speed:.5f} m/s\n"
-            + timing
-        )
-    return 0
+
+
+def _text(plan: Plan, scenario: Scenario, metrics: TrialMetrics, summary: dict[str, Any]) -> str:
+    """The trial's metrics as ``cohesive up`` prints them."""
+    settled = metrics.settling_time
+    timing = (
+        f"  loop jitter p99        {summary['loop_jitter_p99_ms']:.3f} ms\n"
+        f"  sensing age p99        {summary['sensing_age_p99_ms']:.3f} ms\n"
+        if plan.clock == "realtime"
+        else "  timing                 lockstep: the twin is the clock\n"
+    )
+    return (
+        f"{scenario.name}: {plan.clock} trial, law {plan.law}; agents: {id_list(plan.agents)}; "
+        f"virtual: {id_list(summary['virtual'])}\n"
+        f"  max deformation D̄      {summary['max_deformation_m']:.6f} m\n"
+        f"  max force f̄            {summary['max_force_n']:.6f} N\n"
+        f"  settling time (2 %)    "
+        + ("not settled" if settled is None else f"{settled:.2f} s")
+        + f"\n  max speed              {metrics.max_speed:.5f} m/s\n"
+        + timing
+    )
