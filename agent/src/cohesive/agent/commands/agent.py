@@ -38,14 +38,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--driver",
         choices=["sim", "serial"],
         default="sim",
-        help="sim: a soft robot fed by the twin; serial: a microcontroller on --port",
+        help="sim: a soft robot fed by the twin; serial: a microcontroller on --port "
+        "(default: sim)",
     )
     parser.add_argument(
         "--port",
         metavar="URL",
         help="serial port: /dev/tty…, socket://HOST:PORT or loop:// (any pyserial URL)",
     )
-    parser.add_argument("--baud", type=int, default=115200, help="serial baud rate")
+    parser.add_argument(
+        "--baud", type=int, default=115200, help="serial baud rate [bit/s] (default: 115200)"
+    )
     parser.add_argument(
         "--coupling",
         action="store_true",

@@ -19,7 +19,7 @@ import argparse
 import json
 from typing import TYPE_CHECKING, Any, TextIO
 
-from cohesive.twin.commands.flags import positive
+from cohesive.twin.commands.flags import output_file, positive
 
 if TYPE_CHECKING:
     from cohesive.protocols.scenario import Scenario
@@ -38,14 +38,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     source.add_argument(
         "--serial", action="append", metavar="ID=PORT", help="a robot's port (one per robot)"
     )
-    parser.add_argument("--rig", metavar="RIG.toml", help="--emulate: the true rig")
-    parser.add_argument("--seed", type=int, help="--emulate: the noise seed")
-    parser.add_argument("--out", required=True, metavar="FILE.toml", help="calibrated scenario")
     parser.add_argument(
-        "--distance", type=positive, default=DISTANCE, metavar="M", help="how far to move [m]"
+        "--rig", metavar="RIG.toml", help="--emulate: the true rig (default: the scenario's)"
     )
     parser.add_argument(
-        "--settling-time", type=positive, metavar="T", help="design target [s] (default: input's)"
+        "--seed", type=int, help="--emulate: the sensor-noise seed (default: a fresh one)"
+    )
+    parser.add_argument(
+        "--out",
+        required=True,
+        type=output_file(".toml"),
+        metavar="FILE.toml",
+        help="the calibrated scenario to write",
+    )
+    parser.add_argument(
+        "--distance",
+        type=positive,
+        default=DISTANCE,
+        metavar="M",
+        help=f"how far each robot moves [m] (default: {DISTANCE:g})",
+    )
+    parser.add_argument(
+        "--settling-time",
+        type=positive,
+        metavar="T",
+        help="design target [s] (default: the input's law)",
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 

@@ -20,19 +20,30 @@ import tempfile
 from pathlib import Path
 from typing import TextIO
 
+from cohesive.twin.commands.flags import folder_to_fill
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cohesive emulate``."""
     parser.add_argument("scenario", metavar="SCENARIO", help="scenario file (TOML)")
     parser.add_argument(
-        "--robots", default="all", metavar="all|ID,ID…", help="robots the emulator plays"
+        "--robots",
+        default="all",
+        metavar="all|ID,ID…",
+        help="robots the emulator plays (default: all)",
     )
-    parser.add_argument("--rig", metavar="RIG.toml", help="the true rig: springs, [hardware]")
-    parser.add_argument("--seed", type=int, help="noise seed (default: fresh each run)")
+    parser.add_argument(
+        "--rig",
+        metavar="RIG.toml",
+        help="the true rig: springs [N/m] and [hardware] (default: the scenario's)",
+    )
+    parser.add_argument("--seed", type=int, help="sensor-noise seed (default: fresh each run)")
     parser.add_argument(
         "--links",
+        type=folder_to_fill,
         metavar="DIR",
-        help="directory for the ports' stable links (default: a new temporary directory)",
+        help="folder for the ports' stable links; it or its parent must exist "
+        "(default: a new temporary folder)",
     )
 
 

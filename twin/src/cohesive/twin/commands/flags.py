@@ -49,3 +49,18 @@ def output_file(*suffixes: str) -> Callable[[str], str]:
         return value
 
     return check
+
+
+def folder_to_fill(value: str) -> str:
+    """A folder to write into: it exists, or its parent does (then it is made)."""
+    path = Path(value)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{value!r} exists and is not a folder")
+    parent = path if path.is_dir() else path.parent
+    if not parent.is_dir():
+        raise argparse.ArgumentTypeError(
+            f"{value!r}: folder {str(parent)!r} does not exist; create it first"
+        )
+    if not os.access(parent, os.W_OK):
+        raise argparse.ArgumentTypeError(f"{value!r}: folder {str(parent)!r} is not writable")
+    return value

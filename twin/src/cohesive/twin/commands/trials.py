@@ -18,6 +18,8 @@ from typing import Any, TextIO
 
 from cohesive.protocols.session import add_network_arguments
 from cohesive.twin.commands.flags import positive, whole
+from cohesive.twin.commands.lines import id_list, plural
+from cohesive.twin.table import pad
 
 LAWS = ("baseline", "dsr")
 
@@ -26,20 +28,35 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cohesive trials``."""
     parser.add_argument("scenario", metavar="SCENARIO", help="scenario file (TOML)")
     parser.add_argument(
-        "--emulate", default="all", metavar="all|ID,ID…", help="robots on the hardware emulator"
+        "--emulate",
+        default="all",
+        metavar="all|ID,ID…",
+        help="robots on the hardware emulator; the others are soft agents (default: all)",
     )
-    parser.add_argument("--repeat", type=whole, default=3, metavar="N", help="trials per law")
-    parser.add_argument("--duration", type=positive, metavar="S", help="default: the file's")
-    parser.add_argument("--rig", metavar="RIG.toml", help="the emulator's true rig")
-    parser.add_argument("--seed", type=int, default=1, help="noise seed of the first repetition")
+    parser.add_argument(
+        "--repeat", type=whole, default=3, metavar="N", help="trials per law (default: 3)"
+    )
+    parser.add_argument(
+        "--duration",
+        type=positive,
+        metavar="S",
+        help="length of each trial [s] (default: the scenario's trajectory.duration)",
+    )
+    parser.add_argument(
+        "--rig", metavar="RIG.toml", help="the emulator's true rig (default: the scenario's)"
+    )
+    parser.add_argument(
+        "--seed", type=int, default=1, help="sensor-noise seed of the first repetition (default: 1)"
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     add_network_arguments(parser)
 
 
 def _spread(values: list[float]) -> dict[str, Any]:
+    """Mean and sample standard deviation (None for a single value: no spread to measure)."""
     import numpy as np
 
-    std = float(np.std(values, ddof=1)) if len(values) > 1 else 0.0
+    std = float(np.std(values, ddof=1)) if len(values) > 1 else None
     return {"mean": float(np.mean(values)), "std": std, "values": values}
 
 
@@ -124,16 +141,19 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
 
 def _table(summary: dict[str, Any]) -> str:
     def cell(entry: dict[str, Any], digits: int) -> str:
-        return f"{entry['mean']:.{digits}f} ± {entry['std']:.{digits}f}"
+        mean = f"{entry['mean']:.{digits}f}"
+        return mean if entry["std"] is None else f"{mean} ± {entry['std']:.{digits}f}"
 
+    single = summary["repeat"] == 1
     lines = [
-        f"{summary['scenario']}: {summary['repeat']} trials per law on the emulator "
-        f"({', '.join(summary['emulate'])}), {summary['duration_s']:g} s each, mean ± std",
+        f"{summary['scenario']}: {plural(summary['repeat'], 'trial')} per law on the emulator "
+        f"({id_list(summary['emulate'])}), {summary['duration_s']:g} s each, "
+        + ("one trial: no spread" if single else "mean ± std"),
         f"{'':10}{'baseline':>22}{'cohesive DSR':>22}{'reduction':>20}",
     ]
     for name, label, digits in (("max_force_n", "f̄ [N]", 4), ("max_deformation_m", "D̄ [m]", 5)):
         lines.append(
-            f"{label:10}{cell(summary['baseline'][name], digits):>22}"
+            f"{pad(label, 10)}{cell(summary['baseline'][name], digits):>22}"
             f"{cell(summary['dsr'][name], digits):>22}"
             f"{cell(summary['reduction_pct'][name], 1) + ' %':>20}"
         )

@@ -38,7 +38,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="IDS",
         default="none",
         help="agents that are hardware robots: ID,ID… or none; their springs to each other are "
-        "measured, and the twin emulates only springs to the others (coupling force)",
+        "measured, and the twin emulates only springs to the others (coupling force) "
+        "(default: none)",
     )
     add_trial_arguments(parser)
     parser.add_argument(
