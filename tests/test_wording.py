@@ -87,3 +87,24 @@ def test_table_columns_line_up_past_the_bar_of_d(cohesive: Callable[..., Outcome
     assert "f̄" in force
     widths = {display_width(line) for line in (header, deformation, force)}
     assert len(widths) == 1, (header, deformation, force)
+
+
+@pytest.mark.slow
+def test_a_standalone_agent_and_twin_say_what_they_wait_for() -> None:
+    from tests.test_operator import _cohesive, _router
+
+    endpoint = free_endpoint()
+    net = ["--connect", endpoint, "--fleet", "waiting"]
+    with _router(endpoint):
+        twin = _cohesive("twin", str(PAPER), "--agents", "r1", "--timeout", "1", *net)
+        _, said = twin.communicate(timeout=60)
+        assert "cohesive twin: waiting up to 1 s for agents: r1" in said
+        agent = _cohesive("agent", str(PAPER), "--robot", "r2", *net)
+        try:
+            assert agent.stderr is not None
+            line = agent.stderr.readline()
+        finally:
+            agent.terminate()
+            agent.communicate(timeout=30)
+    assert line.startswith("cohesive agent: r2 (sim, realtime) on fleet 'waiting'")
+    assert "waiting for a start command" in line
