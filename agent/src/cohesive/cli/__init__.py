@@ -35,6 +35,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "record": ("cohesive.viewer.commands.record", "record a fleet's messages to MCAP (or salvage)"),
     "report": ("cohesive.viewer.commands.report", "metrics, Table I and figures from recordings"),
     "view": ("cohesive.viewer.commands.view", "watch a fleet live in the browser, or a recording"),
+    "foxglove": ("cohesive.viewer.commands.foxglove", "serve a fleet live to the Foxglove app"),
 }
 """Subcommand name → (module with add_arguments/run, one-line summary)."""
 

@@ -1,33 +1,44 @@
-"""Foxglove's ``foxglove.SceneUpdate`` (JSON encoding) derived from the network state, so that
-a recording opens in Foxglove's 3D panel with the robots and the object.
+"""Foxglove's ``foxglove.SceneUpdate`` (JSON encoding) derived from the network state, so that a
+recording or the live bridge opens in Foxglove's 3D panel with the robots and the object.
 
-The structs below describe the subset of the SceneUpdate message this project fills; their JSON
-Schema goes into the recording under Foxglove's schema name. Robots are spheres (leaders red,
-followers blue), the object is a line list between spring-connected robots, and the virtual
-source is a small green sphere. Positions are home + displacement [m; world frame "world"].
+``schema`` is Foxglove's official JSON Schema of the message, shipped verbatim beside this module
+(``foxglove_schemas/SceneUpdate.json``, from ``@foxglove/schemas`` 2.1.0, MIT licence; no Python
+package ships Foxglove's JSON Schemas). The structs below follow it and fill every property it
+requires. Robots are spheres (leaders red, followers blue) labelled with their ids, the object
+is a line list between spring-connected robots, and the virtual source is a small green sphere
+at each leader's home plus y_d. Positions are home + displacement [m; world frame "world"].
 Pure: no file, no network.
 """
 
 from __future__ import annotations
 
+from functools import cache
+from importlib import resources
+
 import msgspec
 import numpy as np
-import numpy.typing as npt
 
 from cohesive.protocols.scenario import Scenario
+from cohesive.viewer.scene import Floats, Layout, layout_of, source_marks
 
 SCHEMA_NAME = "foxglove.SceneUpdate"
 TOPIC = "/foxglove/scene"
 PERIOD = 0.1
-"""Seconds of trial time between two scene updates (about 10 Hz)."""
+"""Seconds of trial time between two scene updates in a recording (about 10 Hz)."""
 FRAME = "world"
 ROBOT_SIZE = 0.04
 """Sphere diameter of a robot [m]."""
-
-Array = npt.NDArray[np.float64]
+SOURCE_SIZE = 0.025
+"""Sphere diameter of the virtual source [m]."""
+LABEL_SIZE = 0.03
+"""Height of a robot's id label [m]."""
+LINE_LIST = 2
+"""foxglove.LinePrimitive type: pairs of points, one segment each."""
 
 
 class Time(msgspec.Struct, frozen=True):
+    """A time or a duration: whole seconds and nanoseconds (0 … 999 999 999)."""
+
     sec: int
     nsec: int
 
@@ -51,6 +62,8 @@ class Pose(msgspec.Struct, frozen=True):
 
 
 class Color(msgspec.Struct, frozen=True):
+    """RGBA, each 0 … 1."""
+
     r: float
     g: float
     b: float
@@ -60,38 +73,57 @@ class Color(msgspec.Struct, frozen=True):
 class SpherePrimitive(msgspec.Struct, frozen=True):
     pose: Pose
     size: Vector3
+    """Diameters along x, y, z [m]."""
     color: Color
 
 
 class LinePrimitive(msgspec.Struct, frozen=True):
     type: int
-    """0 strip, 1 loop, 2 list (pairs of points)."""
     pose: Pose
     thickness: float
+    """[m] (pixels when scale_invariant)."""
     scale_invariant: bool
     points: list[Vector3]
     color: Color
+    colors: tuple[()] = ()
+    """Per-point colours; empty: ``color`` for every point."""
+    indices: tuple[()] = ()
+    """Order of the points; empty: as listed."""
 
 
-class SceneEntity(msgspec.Struct, frozen=True):
+class TextPrimitive(msgspec.Struct, frozen=True):
+    pose: Pose
+    billboard: bool
+    """Always faces the camera."""
+    font_size: float
+    """[m] (pixels when scale_invariant)."""
+    scale_invariant: bool
+    color: Color
+    text: str
+
+
+class SceneEntity(msgspec.Struct, frozen=True, kw_only=True):
+    """One entity; the kinds of primitive it does not use stay empty lists."""
+
     timestamp: Time
     frame_id: str
     id: str
     lifetime: Time
+    """Zero: shown until replaced."""
     frame_locked: bool
+    metadata: tuple[()] = ()
+    arrows: tuple[()] = ()
+    cubes: tuple[()] = ()
     spheres: list[SpherePrimitive] = msgspec.field(default_factory=list)
+    cylinders: tuple[()] = ()
     lines: list[LinePrimitive] = msgspec.field(default_factory=list)
-
-
-class SceneEntityDeletion(msgspec.Struct, frozen=True):
-    timestamp: Time
-    type: int
-    """0 the entity with ``id``, 1 every entity of the topic."""
-    id: str
+    triangles: tuple[()] = ()
+    texts: list[TextPrimitive] = msgspec.field(default_factory=list)
+    models: tuple[()] = ()
 
 
 class SceneUpdate(msgspec.Struct, frozen=True):
-    deletions: list[SceneEntityDeletion]
+    deletions: tuple[()]
     entities: list[SceneEntity]
 
 
@@ -99,46 +131,71 @@ LEADER = Color(0.85, 0.2, 0.2)
 FOLLOWER = Color(0.2, 0.45, 0.85)
 SOURCE = Color(0.2, 0.75, 0.3, 0.8)
 OBJECT = Color(0.95, 0.65, 0.1)
+LABEL = Color(1.0, 1.0, 1.0)
 ORIGIN = Pose(Vector3(0.0, 0.0, 0.0))
+FOREVER = Time(0, 0)
 
 
+@cache
 def schema() -> bytes:
-    """The JSON Schema of the SceneUpdate subset written here."""
-    return msgspec.json.encode(msgspec.json.schema(SceneUpdate))
+    """Foxglove's official JSON Schema of foxglove.SceneUpdate, as shipped (UTF-8 JSON)."""
+    files = resources.files("cohesive.viewer") / "foxglove_schemas" / "SceneUpdate.json"
+    return files.read_bytes()
 
 
-def _point(values: Array) -> Vector3:
+def _point(values: Floats) -> Vector3:
     return Vector3(float(values[0]), float(values[1]), float(values[2]))
 
 
-def scene_update(scenario: Scenario, positions: Array, source: Array, stamp_ns: int) -> bytes:
-    """The scene for displacements ``positions`` (n × 3) [m] and the source y_d [m], as JSON."""
-    homes = np.array([robot.home for robot in scenario.robots], dtype=np.float64)
-    world = homes + positions
+def scene_update(scenario: Scenario, positions: Floats, source: Floats, stamp_ns: int) -> bytes:
+    """The scene of ``scenario`` for displacements ``positions`` (n × 3) [m] and the source y_d
+    [m] at ``stamp_ns`` [ns since the Unix epoch], as JSON."""
+    return layout_scene(layout_of(scenario), positions, source, stamp_ns)
+
+
+def layout_scene(layout: Layout, positions: Floats, source: Floats, stamp_ns: int) -> bytes:
+    """The scene of ``layout`` (a row of unnamed robots without a scenario: no labels, no
+    object) for displacements ``positions`` (n × 3) [m] and the source y_d [m], as JSON."""
+    world = layout.homes + positions
     time = Time(stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
     size = Vector3(ROBOT_SIZE, ROBOT_SIZE, ROBOT_SIZE)
     spheres = [
-        SpherePrimitive(
-            Pose(_point(world[k])), size, LEADER if robot.leader_stiffness else FOLLOWER
-        )
-        for k, robot in enumerate(scenario.robots)
+        SpherePrimitive(Pose(_point(world[k])), size, LEADER if leader else FOLLOWER)
+        for k, leader in enumerate(layout.leaders)
     ]
-    index = {robot.id: k for k, robot in enumerate(scenario.robots)}
-    ends = [world[index[end]] for spring in scenario.springs for end in spring.between]
-    leaders = [k for k, robot in enumerate(scenario.robots) if robot.leader_stiffness]
-    anchor = homes[leaders[0]] if leaders else np.zeros(3)
-    marker = SpherePrimitive(Pose(_point(anchor + source)), Vector3(0.025, 0.025, 0.025), SOURCE)
-    forever = Time(0, 0)
+    above = np.array([0.0, 0.0, ROBOT_SIZE])
+    labels = [
+        TextPrimitive(Pose(_point(world[k] + above)), True, LABEL_SIZE, False, LABEL, robot_id)
+        for k, robot_id in enumerate(layout.ids)
+    ]
+    ends = [_point(p) for p in world[layout.springs].reshape(-1, 3)]
+    marker = Vector3(SOURCE_SIZE, SOURCE_SIZE, SOURCE_SIZE)
+    marks = [SpherePrimitive(Pose(_point(p)), marker, SOURCE) for p in source_marks(layout, source)]
     entities = [
-        SceneEntity(time, FRAME, "robots", forever, False, spheres=spheres),
         SceneEntity(
-            time,
-            FRAME,
-            "object",
-            forever,
-            False,
-            lines=[LinePrimitive(2, ORIGIN, 0.01, False, [_point(p) for p in ends], OBJECT)],
+            timestamp=time,
+            frame_id=FRAME,
+            id="robots",
+            lifetime=FOREVER,
+            frame_locked=False,
+            spheres=spheres,
+            texts=labels if layout.known else [],
         ),
-        SceneEntity(time, FRAME, "source", forever, False, spheres=[marker]),
+        SceneEntity(
+            timestamp=time,
+            frame_id=FRAME,
+            id="object",
+            lifetime=FOREVER,
+            frame_locked=False,
+            lines=[LinePrimitive(LINE_LIST, ORIGIN, 0.01, False, ends, OBJECT)],
+        ),
+        SceneEntity(
+            timestamp=time,
+            frame_id=FRAME,
+            id="source",
+            lifetime=FOREVER,
+            frame_locked=False,
+            spheres=marks,
+        ),
     ]
-    return msgspec.json.encode(SceneUpdate([], entities))
+    return msgspec.json.encode(SceneUpdate((), entities))
