@@ -8,7 +8,8 @@ the foxglove-sdk's WebSocket server serves to the Foxglove app.
 | cohesive/<fleet>/robot/<id>/state, …/health | the message struct's | each RobotState, Health |
 | cohesive/<fleet>/twin/status | cohesive.protocols.messages.TwinStatus | the trial's phase |
 
-Robot and status channels appear with their key's first message; nothing is decoded for a
+With a scenario, every robot's state and health channel and the twin's status are advertised
+from the start; other keys' channels appear with their first message. Nothing is decoded for a
 channel no client watches. Malformed messages are counted and dropped. ``Subscription`` only
 subscribes (``cohesive/<fleet>/**``, a ring channel and no callback, so a slow bridge never
 holds up the trial). Threading: one thread calls ``pump`` and ``receive``; the SDK sends from
@@ -82,7 +83,7 @@ class Bridge:
     they are laid in a row as long as the snapshots.
     """
 
-    def __init__(self, context: foxglove.Context, layout: Layout | None) -> None:
+    def __init__(self, context: foxglove.Context, fleet: str, layout: Layout | None) -> None:
         self._context = context
         self.layout = layout or row_layout(0)
         self.scene = json_channel(
@@ -95,6 +96,11 @@ class Bridge:
             object_schema(Deformation),
         )
         self._channels: dict[str, foxglove.Channel] = {}
+        if self.layout.known:
+            for robot_id in self.layout.ids:
+                self._channel(keys.robot_state(fleet, robot_id), RobotState)
+                self._channel(keys.robot_health(fleet, robot_id), Health)
+            self._channel(keys.twin(fleet, "status"), TwinStatus)
         self.received = 0
         self.dropped = 0
         """Malformed messages, or snapshots that do not fit the layout."""
@@ -114,12 +120,17 @@ class Bridge:
         except MessageError:
             self.dropped += 1
 
-    def _forward(self, key: str, kind: type[Message], payload: bytes, log_time: int) -> None:
+    def _channel(self, key: str, kind: type[Message]) -> foxglove.Channel:
+        """The channel of ``key``, made on first use."""
         channel = self._channels.get(key)
         if channel is None:
             channel = self._channels[key] = json_channel(
                 self._context, key, schema_name(kind), object_schema(kind)
             )
+        return channel
+
+    def _forward(self, key: str, kind: type[Message], payload: bytes, log_time: int) -> None:
+        channel = self._channel(key, kind)
         if not channel.has_sinks():
             return
         message = decode(payload, kind)

@@ -4,7 +4,8 @@ server): in Foxglove, Open connection → Foxglove WebSocket → ws://HOST:PORT.
 Channels, all JSON with a JSON Schema: /foxglove/scene (foxglove.SceneUpdate, Foxglove's 3D
 panel: robots at their scenario home plus their displacement, leaders red, the object's springs,
 the virtual source; one scene per snapshot), /deformation (D per snapshot [m], for a Plot
-panel), and each robot's state and health and the twin's status under their Zenoh keys.
+panel), and each robot's state and health and the twin's status under their Zenoh keys
+(with --scenario, listed from the start).
 
 The bridge only observes, like the viewer: it subscribes to cohesive/<fleet>/** and never
 publishes, queries or declares anything others could call. Without --scenario, robots are laid
@@ -78,7 +79,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         try:
             session = open_session(options, "client")
             try:
-                bridge = Bridge(context, layout)
+                bridge = Bridge(context, options.fleet, layout)
                 subscription = Subscription(session, options.fleet)
                 try:
                     print(
