@@ -43,7 +43,7 @@ from tests.runtime import free_endpoint
 
 PAPER = "scenarios/paper.toml"
 FLEET = "bridged"
-AGENTS = ["r1", "r2"]
+AGENTS = ["r1"]
 """Robots run as agent processes; the twin simulates the others."""
 SUBPROTOCOL = "foxglove.sdk.v1"
 """What foxglove-sdk's server speaks: the Foxglove WebSocket protocol under the SDK's name."""

@@ -82,8 +82,9 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
                 bridge = Bridge(context, options.fleet, layout)
                 subscription = Subscription(session, options.fleet)
                 try:
+                    host = f"[{args.host}]" if ":" in args.host else args.host  # IPv6
                     print(
-                        f"cohesive foxglove: serving ws://{args.host}:{server.port} "
+                        f"cohesive foxglove: serving ws://{host}:{server.port} "
                         f"(fleet {options.fleet}); Ctrl-C or SIGTERM ends it",
                         file=sys.stderr,
                         flush=True,
