@@ -8,10 +8,12 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from cohesive.protocols.scenario import ScenarioError, load_scenario
 from tests.conftest import PAPER, Outcome
+from tests.reference import filtered_step_closed_form
 
 TEXT = PAPER.read_text(encoding="utf-8")
 
@@ -19,6 +21,12 @@ TEXT = PAPER.read_text(encoding="utf-8")
 def _edit(old: str, new: str) -> str:
     assert old in TEXT, old
     return TEXT.replace(old, new, 1)
+
+
+def _source_speed(step: float, cutoff: float) -> str:
+    """The virtual source's peak speed [m/s] on the paper's step, from Eq. 16's closed form."""
+    y_d = filtered_step_closed_form(np.array([0.0, step, 0.0]), cutoff, 0.03, 2000)
+    return f"{np.abs(np.diff(y_d[:, 1])).max() / 0.03:.3g}"
 
 
 BROKEN = {
@@ -93,6 +101,32 @@ BROKEN = {
         TEXT + "\n[hardware]\nloop_rate = 500.0\n",
         "hardware.loop_rate",
         ">= 1000",
+    ),
+    "workspace lower above upper": (
+        TEXT + "\n[workspace]\nlower = [-1.0, 2.0, -1.0]\nupper = [1.0, 1.0, 1.0]\n",
+        "workspace",
+        "lower[1] = 2 m is above upper[1] = 1 m (y axis); each lower bound must be at most",
+    ),
+    "trajectory step outside the workspace": (
+        TEXT + "\n[workspace]\nlower = [-1.0, -1.0, -1.0]\nupper = [1.0, 0.4, 1.0]\n",
+        "trajectory.step",
+        "[0.0, 0.5, 0.0] m is outside the workspace [-1.0, -1.0, -1.0] … [1.0, 0.4, 1.0] m",
+    ),
+    "trajectory too fast for the robots": (
+        _edit("cutoff = 0.1", "cutoff = 0.2"),
+        "trajectory",
+        f"needs the virtual source to move at {_source_speed(0.5, 0.2)} m/s; the robots' limit "
+        "hardware.max_speed is 0.05 m/s",
+    ),
+    "speed limit below the trajectory's": (
+        TEXT + "\n[hardware]\nmax_speed = 0.04\n",
+        "trajectory",
+        f"move at {_source_speed(0.5, 0.1)} m/s; the robots' limit hardware.max_speed is 0.04 m/s",
+    ),
+    "watchdog within one period": (
+        TEXT + "\n[hardware]\nwatchdog = 0.03\n",
+        "hardware.watchdog",
+        "0.03 s would stop the motors before the next command; give more than dt = 0.03 s",
     ),
     "unstable gamma": (_edit("gamma = 0.0193", "gamma = 0.5"), "law.gamma", "2/λ_max = 0.113247"),
     "unstable beta": (

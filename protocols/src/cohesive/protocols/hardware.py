@@ -41,7 +41,9 @@ class Hardware(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=
     """Time constant of the low-pass on the encoder's speed estimate [s]; differencing
     quantised counts every millisecond needs it."""
     max_speed: Positive = 0.05
-    """Speed limit of the velocity loop [m/s]; the paper's v_max (5 cm/s)."""
+    """Speed limit of the velocity loop [m/s]; the paper's v_max (5 cm/s). Soft and virtual
+    robots obey the scenario's value too, and goals whose virtual source would need more are
+    refused."""
     encoder_resolution: Positive = 1e-4
     """Distance per encoder count [m]: a 1440-count encoder on a 46 mm wheel."""
     force_noise: NonNegative = 0.003

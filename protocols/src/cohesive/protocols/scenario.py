@@ -2,14 +2,16 @@
 
 Units are SI throughout: positions in m, stiffnesses in N/m, gains in 1/s and m/N, times in s.
 ``load_scenario`` is the only way in: it rejects unknown keys, non-finite numbers, malformed
-graphs and robots that no leader reaches, each with a one-line ``ScenarioError`` naming the file,
-the field and what is allowed. Gains are checked against the stability bounds by the twin, which
-owns the eigenvalues. Every struct is frozen and forbids unknown fields, so a typo never passes
-silently.
+graphs, robots that no leader reaches, an empty workspace, a trajectory that leaves the workspace
+or needs the virtual source faster than the robots' speed limit, and a watchdog shorter than δt,
+each with a one-line ``ScenarioError`` naming the file, the field and what is allowed. Gains are
+checked against the stability bounds by the twin, which owns the eigenvalues. Every struct is
+frozen and forbids unknown fields, so a typo never passes silently.
 """
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -23,6 +25,7 @@ Positive = Annotated[float, msgspec.Meta(gt=0.0)]
 Vector3 = tuple[float, float, float]
 LawKind = Literal["dsr", "baseline"]
 RobotId = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
+_AXES = "xyz"
 
 
 class Law(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
@@ -79,7 +82,8 @@ class Trajectory(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_onl
 
 
 class Workspace(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
-    """Where a goal may put the virtual source; agents refuse goals outside it."""
+    """Where a goal may put the virtual source; agents refuse goals outside it. Bounds are
+    displacements from home, as goals are, so a robot's home plays no part."""
 
     lower: Vector3 = (-10.0, -10.0, -10.0)
     """Smallest displacement per axis [m; world frame]."""
@@ -104,7 +108,8 @@ class Scenario(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=
     trajectory: Trajectory
     workspace: Workspace = Workspace()
     hardware: Hardware = Hardware()
-    """The robots' hardware as the emulator plays it (``cohesive emulate``)."""
+    """The robots' hardware as the emulator plays it (``cohesive emulate``); its ``max_speed``
+    limits the soft and virtual robots too."""
 
     @property
     def robot_ids(self) -> list[str]:
@@ -117,18 +122,78 @@ class Scenario(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=
         return max(1, round(self.trajectory.duration / self.dt))
 
 
+def source_peak_speed(distance: float, cutoff: float, dt: float) -> float:
+    """The virtual source's largest speed [m/s] when its goal moves by ``distance`` [m] while it
+    rests, for cutoff ω_c [rad/s] and period δt [s].
+
+    From rest, Eq. 16 moves y_d by b·d in the first update, by 2b(1 − b)·d in the second and
+    then by a times the previous one (b = ω_cδt/(2 + ω_cδt), a = 1 − 2b, |a| < 1); the larger
+    of the first two, over δt, is the peak: about ω_c·d when ω_cδt is small.
+    """
+    b = cutoff * dt / (2.0 + cutoff * dt)
+    return distance * max(b, 2.0 * b * (1.0 - b)) / dt
+
+
 def load_scenario(path: str | Path) -> Scenario:
     """Read, parse and validate a scenario file. Raises ``ScenarioError``."""
     scenario = read_config(path, Scenario)
-    _check_graph(scenario, str(path))
+    _check(scenario, str(path))
     return scenario
 
 
 def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
     """Parse and validate scenario TOML text; ``source`` names it in errors."""
     scenario = parse_config(text, Scenario, source)
-    _check_graph(scenario, source)
+    _check(scenario, source)
     return scenario
+
+
+def _check(scenario: Scenario, source: str) -> None:
+    """The checks that span several fields."""
+    _check_graph(scenario, source)
+    _check_motion(scenario, source)
+
+
+def _check_motion(scenario: Scenario, source: str) -> None:
+    """A workspace with room on every axis, a trajectory step inside it whose source the robots
+    can follow (the launcher sends the step as the goal, and goal_problem checks the same), and
+    a watchdog that outlasts one period's command."""
+    workspace = scenario.workspace
+    for axis, (lower, upper) in enumerate(zip(workspace.lower, workspace.upper, strict=True)):
+        if lower > upper:
+            raise ScenarioError(
+                source,
+                "workspace",
+                f"lower[{axis}] = {lower:g} m is above upper[{axis}] = {upper:g} m "
+                f"({_AXES[axis]} axis); each lower bound must be at most its upper bound",
+            )
+    trajectory = scenario.trajectory
+    if not workspace.contains(trajectory.step):
+        raise ScenarioError(
+            source,
+            "trajectory.step",
+            f"{list(trajectory.step)} m is outside the workspace {list(workspace.lower)} … "
+            f"{list(workspace.upper)} m; give a step inside it (both are displacements from home)",
+        )
+    distance = math.dist(trajectory.step, (0.0, 0.0, 0.0))
+    speed = source_peak_speed(distance, trajectory.cutoff, scenario.dt)
+    limit = scenario.hardware.max_speed
+    if speed > limit:
+        raise ScenarioError(
+            source,
+            "trajectory",
+            f"the step of {distance:g} m at cutoff {trajectory.cutoff:g} rad/s needs the virtual "
+            f"source to move at {speed:.3g} m/s; the robots' limit hardware.max_speed is "
+            f"{limit:g} m/s: lower trajectory.cutoff or the step",
+        )
+    if scenario.hardware.watchdog <= scenario.dt:
+        raise ScenarioError(
+            source,
+            "hardware.watchdog",
+            f"{scenario.hardware.watchdog:g} s would stop the motors before the next command; "
+            f"give more than dt = {scenario.dt:g} s (the default, 0.09 s, is three of the "
+            "paper's periods)",
+        )
 
 
 def _check_graph(scenario: Scenario, source: str) -> None:
@@ -199,4 +264,5 @@ __all__ = [
     "Workspace",
     "load_scenario",
     "parse_scenario",
+    "source_peak_speed",
 ]
