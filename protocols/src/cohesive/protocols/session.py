@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 from dataclasses import dataclass
 from typing import Literal
 
@@ -51,7 +52,7 @@ def session_config(options: NetworkOptions, mode: Mode) -> zenoh.Config:
         try:
             config = zenoh.Config.from_file(options.config_file)
         except Exception as exc:  # zenoh raises its own error type for bad JSON5
-            raise UserError(f"--zenoh-config: {options.config_file}: {exc}") from None
+            raise UserError(f"--zenoh-config {options.config_file}: {_zenoh_reason(exc)}") from None
         _insert(config, "mode", mode, "--zenoh-config")
     else:
         config = zenoh.Config()
@@ -60,34 +61,97 @@ def session_config(options: NetworkOptions, mode: Mode) -> zenoh.Config:
         _insert(config, "scouting/gossip/enabled", False, "scouting")
         _insert(config, "transport/link/tx/lease", LEASE_MS, "lease")
         _insert(config, "transport/link/tx/keep_alive", 4, "keep_alive")
-    connect = list(options.connect)
-    if mode != "router" and not connect and not options.config_file:
-        connect = [DEFAULT_ENDPOINT]
-    if connect:
-        _insert(config, "connect/endpoints", connect, "--connect")
+    if connect := _connect_endpoints(options, mode):
+        _insert(config, "connect/endpoints", list(connect), "--connect")
     if options.listen:
         _insert(config, "listen/endpoints", list(options.listen), "--listen")
     return config
 
 
+def _connect_endpoints(options: NetworkOptions, mode: Mode) -> tuple[str, ...]:
+    """--connect, or the default endpoint for a client or peer without a config file."""
+    if options.connect or mode == "router" or options.config_file:
+        return options.connect
+    return (DEFAULT_ENDPOINT,)
+
+
 def open_session(options: NetworkOptions, mode: Mode) -> zenoh.Session:
-    """Open a session; a UserError names the endpoint when there is no router to join."""
+    """Open a session; a UserError names the flag behind a failure: --listen when an endpoint
+    cannot be listened on, --connect when no router answers, --zenoh-config when the endpoint
+    came from the file."""
     config = session_config(options, mode)
     try:
         return zenoh.open(config)
     except zenoh.ZError as exc:
-        where = ", ".join(options.connect or options.listen or (DEFAULT_ENDPOINT,))
-        raise UserError(
-            f"--connect: cannot open a Zenoh session ({where}): {exc}; is a router or "
-            "`cohesive up` running there?"
-        ) from None
+        raise UserError(_open_problem(options, mode, str(exc))) from None
+
+
+_RUST_LOCATION = re.compile(r"\s+at \S+\.rs:\d+\.?")
+_LISTENER = re.compile(r"listener bound to (?P<endpoint>\S+): \[(?P<address>\S+): (?P<why>.*)\]")
+_CONNECT = re.compile(r"Unable to connect to any of \[(?P<endpoints>.*)\]")
+_ENDPOINT = re.compile(r"\w+/[^\s,()\[\]]+")
+_PORT = re.compile(r":\d+(?=[?#]|$)")
+_SERDE = re.compile(
+    r'msg: "(?P<msg>.*?)", location: Some\(Location \{ line: (?P<line>\d+), '
+    r"column: (?P<column>\d+) \}\)"
+)
+_PEST = re.compile(r"-->\s*(?P<line>\d+):(?P<column>\d+).*=\s*(?P<msg>[^=]*)$", re.DOTALL)
+_NO_ROUTER = (
+    "cannot open a Zenoh session, no router answers; is a router or `cohesive up` running there?"
+)
+
+
+def _zenoh_reason(error: Exception, located: bool = True) -> str:
+    """Zenoh's error text on one line, without the Rust source locations it embeds; with
+    ``located``, a JSON5 parse error keeps its line and column."""
+    text = _RUST_LOCATION.sub("", str(error))
+    for pattern in (_SERDE, _PEST):
+        if match := pattern.search(text):
+            where = f"line {match['line']}, column {match['column']}: " if located else ""
+            return where + " ".join(match["msg"].split())
+    return " ".join(text.split()).rstrip(".")
+
+
+def _open_problem(options: NetworkOptions, mode: Mode, text: str) -> str:
+    """The one-line message for a session that ``zenoh.open`` refused with ``text``: it names
+    the flag behind the endpoint that failed."""
+    text = " ".join(_RUST_LOCATION.sub("", text).split())
+    if listener := _LISTENER.search(text):
+        endpoint, why, advice = listener["endpoint"], listener["why"], ""
+        if "Address already in use" in why:
+            why = "address in use (another trial?)"
+            advice = f"; use --listen {_PORT.sub(':PORT', endpoint, count=1)}"
+        elif "Cannot assign requested address" in why:
+            why = f"{listener['address']} is not an address of this machine"
+        if options.config_file and endpoint not in options.listen:
+            where = f"--zenoh-config {options.config_file}: listen endpoint"
+            return f"{where} {endpoint}: {why}{advice}"
+        return f"--listen {endpoint}: {why}{advice}"
+    if failed := _CONNECT.search(text):
+        if options.config_file and not options.connect:
+            endpoints = ", ".join(_ENDPOINT.findall(failed["endpoints"]))
+            return f"--zenoh-config {options.config_file}: connect {endpoints}: {_NO_ROUTER}"
+        default = "" if options.connect else " (the default)"
+        return f"--connect {', '.join(_connect_endpoints(options, mode))}{default}: {_NO_ROUTER}"
+    given = [
+        f"{flag} {value}"
+        for flag, value in (
+            ("--listen", ", ".join(options.listen)),
+            ("--connect", ", ".join(_connect_endpoints(options, mode))),
+            ("--zenoh-config", options.config_file),
+        )
+        if value
+    ]
+    return f"{'; '.join(given)}: cannot open a Zenoh session: {_zenoh_reason(Exception(text))}"
 
 
 def _insert(config: zenoh.Config, key: str, value: object, flag: str) -> None:
     try:
         config.insert_json5(key, json.dumps(value))
     except zenoh.ZError as exc:
-        raise UserError(f"{flag}: {value!r} is not allowed for {key}: {exc}") from None
+        shown = ", ".join(value) if isinstance(value, list) else repr(value)
+        reason = _zenoh_reason(exc, located=False)
+        raise UserError(f"{flag} {shown}: not allowed for {key}: {reason}") from None
 
 
 def add_network_arguments(parser: argparse.ArgumentParser) -> None:
