@@ -119,8 +119,10 @@ class ConnectedOnEnter:
 
 class SimDriver(ConnectedOnEnter):
     """A soft robot: an ideal actuator that moves at the commanded velocity for the commanded
-    duration and then holds, and a force sensor fed by ``forces``. Optional ``max_speed`` [m/s]
-    clamps the speed as a real velocity loop would. Call it from the loop's thread only."""
+    duration and then holds, and a force sensor fed by ``forces``. ``max_speed`` [m/s] (the
+    scenario's ``hardware.max_speed`` for ``cohesive agent``; None: no limit) scales a faster
+    command down to it, keeping its direction, as the emulated velocity loop and the serial
+    driver do. Call it from the loop's thread only."""
 
     def __init__(self, clock: Clock, forces: ForceSource, max_speed: float | None = None) -> None:
         self._clock = clock

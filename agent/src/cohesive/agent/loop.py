@@ -81,6 +81,8 @@ class AgentLoop:
             else None
         )
         self._lambdas = lambdas
+        self._goal = np.zeros(3)
+        """The last goal accepted [m], leader or not: goal_problem measures steps from it."""
         self.driver = driver
         self.clock = clock
         self.transport = transport
@@ -127,11 +129,12 @@ class AgentLoop:
     def _apply(self, command: Command) -> str:
         """Apply a valid command; returns why it was refused, or "" when accepted."""
         if command.kind == "goal":
-            problem = goal_problem(command, self.scenario.workspace)
-            if problem:
+            problem = goal_problem(command, self.scenario, self._goal)
+            if problem or command.goal is None:
                 return problem
-            if self.source is not None and command.goal is not None:
-                self.source.goal = np.array(command.goal, dtype=np.float64)
+            self._goal = np.array(command.goal, dtype=np.float64)
+            if self.source is not None:
+                self.source.goal = self._goal
             return ""
         if command.kind == "start":
             if not self.running:

@@ -168,7 +168,7 @@ class Twin:
         """Apply a command for the twin itself (start and stop the trial) or for the virtual
         robots (start and stop their law); returns why it was refused, or ""."""
         if command.kind == "goal":
-            problem = goal_problem(command, self.scenario.workspace)
+            problem = goal_problem(command, self.scenario, self.source.goal)
             if problem or command.goal is None:
                 return problem
             self.source.goal = np.array(command.goal, dtype=np.float64)

@@ -1,5 +1,7 @@
 """The robots the twin simulates: one vectorised Controller over all of them, the same law
-code an agent runs, plus one virtual-source filter shared by the virtual leaders."""
+code an agent runs, plus one virtual-source filter shared by the virtual leaders. Their speed
+is limited to the scenario's ``hardware.max_speed``, as a soft robot's driver and an emulated
+robot's velocity loop limit theirs."""
 
 from __future__ import annotations
 
@@ -21,13 +23,19 @@ class VirtualRobots:
         self.ids = [network.ids[k] for k in indices]
         stiffness = network.leader_stiffness[self.indices][:, None]
         self.controller = Controller(scenario.dt, stiffness, law)
+        self.max_speed = scenario.hardware.max_speed
+        """Speed limit of each robot [m/s]."""
         self.running = False
 
     def velocities(self, positions: Array, forces: Array, source: Array) -> Array:
-        """Velocities [m/s] for the block from all robots' positions [m] and forces [N]."""
+        """Velocities [m/s] for the block from all robots' positions [m] and forces [N]; a
+        robot's velocity above ``max_speed`` is scaled down to it, keeping its direction."""
         if not self.running or len(self.indices) == 0:
             return np.zeros((len(self.indices), 3))
-        return self.controller.update(positions[self.indices], forces[self.indices], source)
+        wanted = self.controller.update(positions[self.indices], forces[self.indices], source)
+        speed = np.linalg.norm(wanted, axis=1, keepdims=True)
+        result: Array = wanted * np.minimum(1.0, self.max_speed / np.maximum(speed, 1e-300))
+        return result
 
 
 def new_source(scenario: Scenario) -> SourceFilter:

@@ -107,7 +107,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             driver = SerialDriver(config, clock, dropped, coupling)
         else:
             forces = held or QueriedForce(session, options.fleet, args.robot, timeout, dropped)
-            driver = SimDriver(clock, forces)
+            driver = SimDriver(clock, forces, scenario.hardware.max_speed)
         with (
             ZenohTransport(session, options.fleet, args.robot, lockstep) as transport,
             driver,
