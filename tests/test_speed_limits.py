@@ -1,5 +1,7 @@
 """The robots' speed limit (the scenario's hardware.max_speed): soft and virtual robots obey it
-in a trial, and goals whose virtual source would need more are refused with the number."""
+in a trial, goals whose virtual source would need more are refused with the number, and a
+real-time trial's speed is measured over a span that the snapshots' restated positions do not
+dominate."""
 
 from __future__ import annotations
 
@@ -11,8 +13,10 @@ import pytest
 
 from cohesive.agent.trajectory import filtered_step
 from cohesive.agent.validation import goal_problem
-from cohesive.protocols.messages import Command
+from cohesive.protocols.messages import Command, Snapshot
 from cohesive.protocols.scenario import load_scenario, source_peak_speed
+from cohesive.protocols.session import NetworkOptions
+from cohesive.twin.launcher import Launcher, Plan
 from tests.conftest import PAPER
 from tests.reference import dense_matrices, filtered_step_closed_form, pairwise_deformation
 from tests.runtime import free_endpoint, launch
@@ -174,3 +178,44 @@ def test_soft_and_virtual_robots_obey_the_speed_limit(tmp_path: Path, agents: li
     assert metrics.max_speed == pytest.approx(LIMIT, rel=1e-9)
     deformation = [pairwise_deformation(points) for points in reference]
     np.testing.assert_allclose(metrics.deformation, deformation, rtol=1e-9, atol=1e-15)
+
+
+# --- the real-time speed measurement ------------------------------------------------------
+
+
+def test_realtime_speed_is_not_the_noise_of_restated_positions() -> None:
+    """Snapshots like an emulated trial's: robots at a steady 0.04 m/s, sampled 30 ± 2 ms apart,
+    each position off the true one by up to 1.2 mm (the measured restating error), as the
+    twin restates a hardware robot's position from its latest reading."""
+    rng = np.random.default_rng(9)
+    steps, speed, n = 400, 0.04, len(SCENARIO.robots)
+    times = np.arange(steps + 1) * SCENARIO.dt + rng.uniform(-0.002, 0.002, steps + 1)
+    direction = np.array([0.0, 1.0, 0.0])
+    true = speed * times[:, None, None] * direction[None, None, :] * np.ones((1, n, 1))
+    restated = true + rng.uniform(-1.2e-3, 1.2e-3, true.shape) * direction
+    plan = Plan(
+        scenario_path=str(PAPER),
+        scenario=SCENARIO,
+        agents=list(SCENARIO.robot_ids),
+        clock="realtime",
+        law="dsr",
+        duration=steps * SCENARIO.dt,
+    )
+    launcher = Launcher(plan, NetworkOptions(listen=(free_endpoint(),)), lambda line: None)
+    try:
+        for m in range(steps + 1):
+            launcher.observed.snapshots[m] = Snapshot(
+                step=m,
+                time=float(times[m]),
+                positions=np.ascontiguousarray(restated[m], dtype="<f8").tobytes(),
+                forces=bytes(24 * n),
+                deformation=0.0,
+                source=(0.0, 0.0, 0.0),
+            )
+        metrics = launcher._metrics(0, steps)
+    finally:
+        launcher.close()
+    one_period = np.linalg.norm(np.diff(restated, axis=0), axis=2).max() / SCENARIO.dt
+    assert one_period > 1.5 * LIMIT  # what differencing one period would report
+    assert metrics.max_speed == pytest.approx(speed, rel=0.25)
+    assert metrics.max_speed < LIMIT

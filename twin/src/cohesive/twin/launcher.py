@@ -37,7 +37,7 @@ from cohesive.protocols.messages import (
 from cohesive.protocols.scenario import Scenario
 from cohesive.protocols.session import NetworkOptions, open_session
 from cohesive.twin import operator
-from cohesive.twin.metrics import TrialMetrics
+from cohesive.twin.metrics import REALTIME_SPEED_SPAN, TrialMetrics
 
 M = TypeVar("M", bound=Message)
 
@@ -475,12 +475,14 @@ class Launcher:
             )
         scenario = self.plan.scenario
         n = len(scenario.robots)
-        metrics = TrialMetrics(np.array(scenario.trajectory.step), scenario.dt, steps + 1)
+        realtime = self.plan.clock == "realtime"
+        span = REALTIME_SPEED_SPAN if realtime else 1
+        metrics = TrialMetrics(np.array(scenario.trajectory.step), scenario.dt, steps + 1, span)
         for m in window:
             snapshot = snapshots[m]
             positions = np.frombuffer(snapshot.positions, dtype="<f8").reshape(n, 3)
             forces = np.frombuffer(snapshot.forces, dtype="<f8").reshape(n, 3)
-            metrics.observe(positions, forces)
+            metrics.observe(positions, forces, snapshot.time if realtime else None)
         return metrics
 
     def dropped(self) -> dict[str, Any]:

@@ -5,6 +5,7 @@ and the largest force magnitude (Eq. 17) or speed. Pure numpy/scipy.
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import numpy as np
 import numpy.typing as npt
@@ -71,11 +72,24 @@ SETTLING_BAND = 0.02
 """Settled means within 2 % of the step's size of the final position, and staying there."""
 
 
+REALTIME_SPEED_SPAN = 10
+"""Real-time trials measure speed over this many samples. Each snapshot restates a hardware
+robot's measured position, which differs from where the robot's previous state put it by up to
+about 1.2 mm (emulated paper trial, 4 robots, 20 s; 0.35 mm on average), so a difference over
+one 30 ms period errs by up to ±0.04 m/s and reported 0.055-0.062 m/s for robots capped at
+0.05 m/s; over 10 samples (0.3 s) the error stays under 0.008 m/s."""
+
+
 class TrialMetrics:
     """Per-sample D[m] and largest force, the largest speed and the 2 % settling time, from
-    positions [m] and forces [N] observed once per δt, in order (simulator and launcher)."""
+    positions [m] and forces [N] observed once per δt, in order (simulator and launcher).
 
-    def __init__(self, target: Array, dt: float, samples: int) -> None:
+    The speed is the largest ‖Y_k[m] − Y_k[m − s]‖ over the time between the two samples, with
+    s = ``speed_span``: 1 gives the simulator's |Y[m+1] − Y[m]|/δt, and real-time trials use
+    ``REALTIME_SPEED_SPAN``.
+    """
+
+    def __init__(self, target: Array, dt: float, samples: int, speed_span: int = 1) -> None:
         self.dt = dt
         self._target = np.asarray(target, dtype=np.float64)
         self._band = SETTLING_BAND * float(np.linalg.norm(self._target))
@@ -84,18 +98,23 @@ class TrialMetrics:
         self.max_speed = 0.0
         self.count = 0
         self._last_outside = -1
-        self._previous: Array | None = None
+        self._span = speed_span
+        self._previous: deque[tuple[Array, float | None]] = deque(maxlen=speed_span)
 
-    def observe(self, positions: Array, forces: Array) -> None:
-        """Add sample m = ``count`` (shape (n, 3) each)."""
+    def observe(self, positions: Array, forces: Array, time: float | None = None) -> None:
+        """Add sample m = ``count`` (shape (n, 3) each). ``time`` [s] is when it was taken (real
+        time: the twin's clock); without it samples are δt apart."""
         m = self.count
         self.deformation[m] = deformation(positions)
         self.largest_force[m] = largest_norm(forces)
         if largest_norm(positions - self._target) > self._band:
             self._last_outside = m
-        if self._previous is not None:
-            self.max_speed = max(self.max_speed, largest_norm(positions - self._previous) / self.dt)
-        self._previous = positions
+        if len(self._previous) == self._span:
+            earlier, then = self._previous[0]
+            elapsed = self._span * self.dt if time is None or then is None else time - then
+            if elapsed > 0.0:
+                self.max_speed = max(self.max_speed, largest_norm(positions - earlier) / elapsed)
+        self._previous.append((positions, time))
         self.count += 1
 
     @property
