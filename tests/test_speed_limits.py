@@ -90,15 +90,11 @@ def test_agents_and_the_twin_refuse_the_same_goals() -> None:
                     break
             speed = _peak_by_iterating(9.99, SCENARIO.trajectory.cutoff, SCENARIO.dt)
             reason = (
-                f"goal: {list(FAST_GOAL)} m needs the virtual source to move at {speed:.3g} m/s"
+                f"goal: {list(FAST_GOAL)} m needs the virtual source to move at {speed:.3g} m/s "
+                "(a step of 9.99 m from the last goal at cutoff 0.1 rad/s); this robot's limit "
+                "is 0.05 m/s"
             )
-            lines = first.stdout.splitlines()
-            assert [line.split(":")[0] for line in lines] == answering, first.stdout
-            assert all(
-                line.startswith(f"{rid}: refused: {reason} (")
-                for rid, line in zip(answering, lines, strict=True)
-            ), first.stdout
-            assert "this robot's limit is 0.05 m/s" in lines[0]
+            assert first.stdout.splitlines() == [f"{rid}: refused: {reason}" for rid in answering]
             # From the accepted 0.5 m, 1.0 m is a 0.5 m step; from rest at 0 it was refused.
             assert _run("goal", "0", "1.0", "0", *net).returncode == 1
             assert _run("goal", "0", "0.5", "0", *net).returncode == 0

@@ -127,8 +127,9 @@ def source_peak_speed(distance: float, cutoff: float, dt: float) -> float:
     rests, for cutoff ω_c [rad/s] and period δt [s].
 
     From rest, Eq. 16 moves y_d by b·d in the first update, by 2b(1 − b)·d in the second and
-    then by a times the previous one (b = ω_cδt/(2 + ω_cδt), a = 1 − 2b, |a| < 1); the larger
-    of the first two, over δt, is the peak: about ω_c·d when ω_cδt is small.
+    then by a times the previous one (b = ω_cδt/(2 + ω_cδt), a = 1 − 2b, |a| < 1). The larger
+    of the first two, over δt, is the peak: the second, 4ω_c·d/(2 + ω_cδt)², while ω_cδt ≤ 2
+    (the paper's 0.5 m at 0.1 rad/s: 0.0499 m/s), else the first.
     """
     b = cutoff * dt / (2.0 + cutoff * dt)
     return distance * max(b, 2.0 * b * (1.0 - b)) / dt
