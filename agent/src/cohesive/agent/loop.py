@@ -86,6 +86,8 @@ class AgentLoop:
             else None
         )
         self._lambdas = lambdas
+        self._goal = np.zeros(3)
+        """The last goal accepted [m], leader or not: goal_problem measures steps from it."""
         self.driver = driver
         self.clock = clock
         self.transport = transport
@@ -138,14 +140,15 @@ class AgentLoop:
         if problem := stopped_problem(command, self.stopped):
             return problem
         if command.kind == "goal":
-            problem = goal_problem(command, self.scenario.workspace) or opening_problem(
+            problem = goal_problem(command, self.scenario, self._goal) or opening_problem(
                 command, self.opened
             )
-            if problem:
+            if problem or command.goal is None:
                 return problem
             self.opened = True
-            if self.source is not None and command.goal is not None:
-                self.source.goal = np.array(command.goal, dtype=np.float64)
+            self._goal = np.array(command.goal, dtype=np.float64)
+            if self.source is not None:
+                self.source.goal = self._goal
             return ""
         if command.kind == "start":
             if not self.running:

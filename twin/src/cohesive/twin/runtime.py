@@ -185,7 +185,7 @@ class Twin:
         if problem := stopped_problem(command, bool(self.stop_reason)):
             return problem
         if command.kind == "goal":
-            problem = goal_problem(command, self.scenario.workspace) or opening_problem(
+            problem = goal_problem(command, self.scenario, self.source.goal) or opening_problem(
                 command, self.opened
             )
             if problem or command.goal is None:
