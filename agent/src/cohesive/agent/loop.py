@@ -21,7 +21,12 @@ from cohesive.agent.clock import Clock, FakeClock
 from cohesive.agent.controller import Controller, SourceFilter
 from cohesive.agent.drivers import Driver, HeldForce, Reading
 from cohesive.agent.transport import Inbound, Transport
-from cohesive.agent.validation import goal_problem, law_change_problem
+from cohesive.agent.validation import (
+    goal_problem,
+    law_change_problem,
+    opening_problem,
+    stopped_problem,
+)
 from cohesive.protocols.messages import (
     Command,
     CommandReply,
@@ -81,12 +86,18 @@ class AgentLoop:
             else None
         )
         self._lambdas = lambdas
+        self._goal = np.zeros(3)
+        """The last goal accepted [m], leader or not: goal_problem measures steps from it."""
         self.driver = driver
         self.clock = clock
         self.transport = transport
         self._held_force = held_force
         self.stop_event = threading.Event()
         self.running = False
+        self.opened = False
+        """Whether the trial's opening goal has arrived; other goals wait for it."""
+        self.stopped = False
+        """Whether a stop command ended the trial; later goals and starts are refused."""
         self.fault = ""
         self.steps = 0
         self.dropped: Counter[str] = Counter() if dropped is None else dropped
@@ -126,12 +137,18 @@ class AgentLoop:
 
     def _apply(self, command: Command) -> str:
         """Apply a valid command; returns why it was refused, or "" when accepted."""
+        if problem := stopped_problem(command, self.stopped):
+            return problem
         if command.kind == "goal":
-            problem = goal_problem(command, self.scenario.workspace)
-            if problem:
+            problem = goal_problem(command, self.scenario, self._goal) or opening_problem(
+                command, self.opened
+            )
+            if problem or command.goal is None:
                 return problem
-            if self.source is not None and command.goal is not None:
-                self.source.goal = np.array(command.goal, dtype=np.float64)
+            self.opened = True
+            self._goal = np.array(command.goal, dtype=np.float64)
+            if self.source is not None:
+                self.source.goal = self._goal
             return ""
         if command.kind == "start":
             if not self.running:
@@ -140,6 +157,7 @@ class AgentLoop:
             return ""
         if command.kind == "stop":
             self.running = False
+            self.stopped = True
             self._hold()
             return ""
         problem = law_change_problem(command, self.controller.law, self._lambdas, self.scenario.dt)

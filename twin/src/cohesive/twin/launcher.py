@@ -24,6 +24,7 @@ from typing import Any, Literal, TypeVar
 import numpy as np
 import zenoh
 
+from cohesive.agent.validation import STOPPED
 from cohesive.protocols import keys
 from cohesive.protocols.errors import UserError
 from cohesive.protocols.messages import (
@@ -38,7 +39,8 @@ from cohesive.protocols.messages import (
 from cohesive.protocols.scenario import Scenario
 from cohesive.protocols.session import NetworkOptions, open_session
 from cohesive.twin import operator
-from cohesive.twin.metrics import TrialMetrics
+from cohesive.twin.metrics import REALTIME_SPEED_SPAN, TrialMetrics
+from cohesive.twin.runtime import STOPPED_BY_OPERATOR
 
 M = TypeVar("M", bound=Message)
 
@@ -62,6 +64,18 @@ VERDICT_WAIT = 1.0
 
 class LaunchError(RuntimeError):
     """The trial failed; the message says which robot or process and why."""
+
+
+class TrialStoppedError(LaunchError):
+    """The trial ended early, by a stop command or a signal to the twin; ``metrics`` cover the
+    steps done until then (None when it stopped before its first measured step)."""
+
+    def __init__(self, reason: str, metrics: TrialMetrics | None, planned: int) -> None:
+        super().__init__(reason)
+        self.reason = reason
+        self.metrics = metrics
+        self.planned = planned
+        """The steps the trial was to run."""
 
 
 @dataclass
@@ -205,7 +219,7 @@ def hold_open(viewer: Child, url: str, announce: Callable[[str], None]) -> None:
 def _command_argv(command: str, plan: Plan, endpoint: str, fleet: str) -> list[str]:
     argv = [sys.executable, "-m", "cohesive.cli", command, plan.scenario_path]
     argv += ["--clock", plan.clock, "--law", plan.law, "--connect", endpoint, "--fleet", fleet]
-    return argv
+    return [*argv, "--opening-goal"]
 
 
 class Launcher:
@@ -239,6 +253,8 @@ class Launcher:
         self._session: zenoh.Session | None = None
         self._entities: list[Any] = []
         self._recorder_summary = ""
+        self._planned = 0
+        """Steps the trial is to run, once ``run`` has begun."""
         self._viewer: Child | None = None
         self._viewer_url = ""
 
@@ -346,6 +362,7 @@ class Launcher:
                 return
             if problem:
                 raise LaunchError(problem)
+            self._raise_if_stopped(0, 0)
             self._check_children()
             if time.monotonic() > deadline:
                 raise LaunchError(f"timed out after {timeout:g} s waiting for {what}")
@@ -375,6 +392,8 @@ class Launcher:
     def _command(self, session: zenoh.Session, command: Command) -> None:
         replies = operator.send(session, self.fleet, command)
         refused = [r for r in replies if not r.accepted]
+        if any(STOPPED in r.reason for r in refused):
+            raise TrialStoppedError(STOPPED_BY_OPERATOR, None, self._planned)
         if refused:
             raise LaunchError(f"{refused[0].robot} refused {command.kind}: {refused[0].reason}")
         answered = {r.robot for r in replies}
@@ -393,7 +412,7 @@ class Launcher:
         logs = Path(self._logs.name)
         plan = self.plan
         dt = plan.scenario.dt
-        steps = max(1, round(plan.duration / dt))
+        steps = self._planned = max(1, round(plan.duration / dt))
         realtime = plan.clock == "realtime"
         if plan.record:
             self._start_recorder(logs, plan.record)
@@ -416,7 +435,7 @@ class Launcher:
         twin_argv += ["--hardware", ",".join(plan.hardware) or "none"]
         self.children.append(Child("twin", twin_argv, logs))
         self._wait(self._twin_phase("ready"), "the twin", STARTUP_TIMEOUT)
-        goal = Command(kind="goal", goal=plan.scenario.trajectory.step)
+        goal = Command(kind="goal", goal=plan.scenario.trajectory.step, opening=True)
         first = 0
         if not realtime:
             self._command(session, goal)
@@ -439,6 +458,7 @@ class Launcher:
         while True:
             if realtime and self._snapshots_from(last)() == "":
                 break
+            self._raise_if_stopped(first, steps)
             status = self._twin_phase("done")()
             if status == "":
                 break
@@ -455,6 +475,19 @@ class Launcher:
         # "done" and the last snapshot travel on different keys, in no guaranteed order.
         self._wait(self._snapshots_from(last), "the last snapshot", GRACE)
         return self._metrics(first, steps)
+
+    def _raise_if_stopped(self, first: int, steps: int) -> None:
+        """TrialStoppedError, with the metrics of the steps done, once the twin says "stopped"."""
+        with self.observed.lock:
+            status = self.observed.status
+            seen = set(self.observed.snapshots)
+        if status is None or status.phase != "stopped":
+            return
+        done = first
+        while done + 1 in seen and done + 1 <= first + steps:
+            done += 1
+        metrics = self._metrics(first, done - first) if done > first else None
+        raise TrialStoppedError(status.reason, metrics, self._planned)
 
     def _start_emulator(self, logs: Path) -> dict[str, str]:
         """Start ``cohesive emulate`` for the emulated robots; their ports once it is ready."""
@@ -531,12 +564,14 @@ class Launcher:
             )
         scenario = self.plan.scenario
         n = len(scenario.robots)
-        metrics = TrialMetrics(np.array(scenario.trajectory.step), scenario.dt, steps + 1)
+        realtime = self.plan.clock == "realtime"
+        span = REALTIME_SPEED_SPAN if realtime else 1
+        metrics = TrialMetrics(np.array(scenario.trajectory.step), scenario.dt, steps + 1, span)
         for m in window:
             snapshot = snapshots[m]
             positions = np.frombuffer(snapshot.positions, dtype="<f8").reshape(n, 3)
             forces = np.frombuffer(snapshot.forces, dtype="<f8").reshape(n, 3)
-            metrics.observe(positions, forces)
+            metrics.observe(positions, forces, snapshot.time if realtime else None)
         return metrics
 
     def dropped(self) -> dict[str, Any]:
@@ -558,8 +593,9 @@ class Launcher:
         for child in reversed(self.children):
             if child is self._viewer and self._keeps_viewer():
                 continue
+            was_running = child.process.poll() is None
             child.end()
-            if child.name == "recorder":
+            if child.name == "recorder" and was_running:
                 self._recorder_summary = child.tail(1)
         for entity in self._entities:
             entity.undeclare()

@@ -20,7 +20,12 @@ import numpy as np
 import numpy.typing as npt
 
 from cohesive.agent.clock import Clock
-from cohesive.agent.validation import goal_problem, law_change_problem
+from cohesive.agent.validation import (
+    goal_problem,
+    law_change_problem,
+    opening_problem,
+    stopped_problem,
+)
 from cohesive.protocols.messages import (
     Command,
     CommandReply,
@@ -60,6 +65,9 @@ class Motion:
     duration: float
 
 
+STOPPED_BY_OPERATOR = "stopped by operator"
+
+
 class Twin:
     """One trial of the twin. Its loop runs on one thread; ``answer_sensing`` on the sense
     queryable's thread."""
@@ -90,11 +98,18 @@ class Twin:
         virtual = [k for k, rid in enumerate(network.ids) if rid not in self.agent_index]
         self.virtual = VirtualRobots(scenario, network, law, virtual)
         self.source = new_source(scenario)
+        self.robots_running = False
+        self.opened = False
+        """Whether the trial's opening goal has arrived (``Command.opening``)."""
+        """Whether the robots run their law, so the virtual source moves: set by a start, cleared
+        by a stop to the robots. The twin keeps y_d even when every leader is an agent."""
         self.positions = np.zeros((network.size, 3))
         still = np.zeros((len(virtual), 3))
         self.motion = Motion(still, still, clock.now(), 0.0)
         self.started = threading.Event()
         self.finished = threading.Event()
+        self.stop_reason = ""
+        """Why the trial ended before its last step ("" while it has not)."""
         self._lambdas = network.spectrum.modes()
         self._rows = network.laplacian.tocsr()
         self._slot = np.full(network.size, -1, dtype=np.intp)
@@ -167,27 +182,42 @@ class Twin:
     def _apply(self, command: Command, to_twin: bool) -> str:
         """Apply a command for the twin itself (start and stop the trial) or for the virtual
         robots (start and stop their law); returns why it was refused, or ""."""
+        if problem := stopped_problem(command, bool(self.stop_reason)):
+            return problem
         if command.kind == "goal":
-            problem = goal_problem(command, self.scenario.workspace)
+            problem = goal_problem(command, self.scenario, self.source.goal) or opening_problem(
+                command, self.opened
+            )
             if problem or command.goal is None:
                 return problem
+            self.opened = True
             self.source.goal = np.array(command.goal, dtype=np.float64)
         elif command.kind == "start" and to_twin:
             self.started.set()
+            self.robots_running = True
         elif command.kind == "start":
             if not self.virtual.running:
                 self.virtual.controller.reset()
             self.virtual.running = True
+            self.robots_running = True
         elif command.kind == "stop" and to_twin:
+            self.stop_reason = STOPPED_BY_OPERATOR
             self.finished.set()
         elif command.kind == "stop":
             self.virtual.running = False
+            self.robots_running = False
+            self.stop_reason = STOPPED_BY_OPERATOR
         else:
             problem = law_change_problem(command, self.law, self._lambdas, self.scenario.dt)
             if problem or command.law is None:
                 return problem
             self.virtual.controller.set_law(command.law)
         return ""
+
+    def interrupt(self) -> None:
+        """End the trial early on a signal (any thread)."""
+        self.stop_reason = self.stop_reason or "the twin was interrupted"
+        self.finished.set()
 
     def wait_for_start(self) -> None:
         """Answer commands until a start command arrives (or a stop ends the trial early)."""
@@ -244,7 +274,7 @@ class Twin:
             velocity = self.virtual.velocities(positions, forces, self.source.value)
             moved[self.virtual.indices] = positions[self.virtual.indices] + velocity * dt
             self._collect(m, moved, timeout)
-            if self.virtual.running:
+            if self.robots_running:
                 self.source.advance()
             positions = moved
         self.positions = positions
@@ -289,7 +319,7 @@ class Twin:
             with self.node.lock:
                 self.motion = Motion(positions[self.virtual.indices], velocity, now, dt)
             self._publish(index, now - start, positions, forces)
-            if self.virtual.running:
+            if self.robots_running:
                 self.source.advance()
 
     def answer_sensing(self, query: Any) -> None:

@@ -16,8 +16,10 @@ import argparse
 import sys
 from typing import TextIO
 
+from cohesive.agent.commands.agent import add_trial_arguments
 from cohesive.protocols.session import add_network_arguments
 from cohesive.twin.commands.flags import positive
+from cohesive.twin.commands.lines import id_list
 
 DISCOVERY = 1.0
 """Without --agents, seconds spent listening for agents' tokens before the trial starts."""
@@ -26,7 +28,6 @@ DISCOVERY = 1.0
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cohesive twin``."""
     parser.add_argument("scenario", metavar="SCENARIO", help="scenario file (TOML)")
-    parser.add_argument("--clock", choices=["realtime", "lockstep"], default="realtime")
     parser.add_argument(
         "--agents",
         metavar="IDS",
@@ -37,12 +38,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="IDS",
         default="none",
         help="agents that are hardware robots: ID,ID… or none; their springs to each other are "
-        "measured, and the twin emulates only springs to the others (coupling force)",
+        "measured, and the twin emulates only springs to the others (coupling force) "
+        "(default: none)",
     )
-    parser.add_argument("--law", choices=["baseline", "dsr"], help="default: the scenario's")
-    parser.add_argument("--duration", type=positive, metavar="S", help="default: the file's")
+    add_trial_arguments(parser)
     parser.add_argument(
-        "--timeout", type=positive, default=10.0, metavar="S", help="wait for agents [s]"
+        "--duration",
+        type=positive,
+        metavar="S",
+        help="trial length [s] (default: the scenario's trajectory.duration)",
+    )
+    parser.add_argument(
+        "--timeout",
+        type=positive,
+        default=10.0,
+        metavar="S",
+        help="how long to wait for the agents' tokens, and in lockstep for each step [s] "
+        "(default: 10)",
     )
     add_network_arguments(parser)
 
@@ -101,11 +113,15 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         clock = MonotonicClock()
         with TwinNode(session, options.fleet, virtual, clock, args.clock == "lockstep") as node:
             twin = Twin(scenario, network, law, agents, node, clock, steps, hardware)
+            twin.opened = not args.opening_goal
             node.serve_sensing(twin.answer_sensing)
-            with stop_on_signals(twin.finished.set):
+            with stop_on_signals(twin.interrupt):
                 try:
+                    if agents:
+                        _say(f"waiting up to {args.timeout:g} s for agents: {id_list(agents)}")
                     twin.wait_for_agents(args.timeout)
                     twin.status("ready")
+                    _say(f"ready ({len(virtual)} virtual): waiting for a start command")
                     twin.wait_for_start()
                     twin.status("running")
                     if args.clock == "lockstep":
@@ -116,5 +132,13 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
                     twin.status("failed", str(exc))
                     print(f"cohesive twin: error: {exc}", file=sys.stderr)
                     return 1
-                twin.status("done")
+                if twin.stop_reason:
+                    twin.status("stopped", twin.stop_reason)
+                    _say(twin.stop_reason)
+                else:
+                    twin.status("done")
     return 0
+
+
+def _say(text: str) -> None:
+    print(f"cohesive twin: {text}", file=sys.stderr, flush=True)
