@@ -53,12 +53,12 @@ def make_recording(
     states: bool = True,
     skip: Iterable[int] = (),
     garbage: int = 0,
-    twin_end: tuple[Phase, int] | None = None,
+    twin_end: tuple[Phase, int, str] | None = None,
 ) -> Made:
     """Record the simulated paper trial as the twin and agents would publish it: a snapshot per
     step (less ``skip``), each robot's state per update and one health report per robot; with
     ``garbage`` payloads on the snapshot key that are not snapshots, and ``twin_end`` (phase,
-    steps planned) the twin's last status."""
+    steps planned, reason) the twin's last status."""
     paper, network = load_network(PAPER)
     chosen = msgspec.structs.replace(paper.law, kind=law)
     trajectory = paper.trajectory
@@ -109,8 +109,10 @@ def make_recording(
         for _ in range(garbage):
             recording.write(keys.twin(FLEET, "snapshot"), b"\x00not a snapshot", at, at)
         if twin_end is not None:
-            phase, planned = twin_end
-            end = TwinStatus(phase=phase, agents=[], virtual=[], steps=planned, dropped={"x": 2})
+            phase, planned, reason = twin_end
+            end = TwinStatus(
+                phase=phase, agents=[], virtual=[], steps=planned, reason=reason, dropped={"x": 2}
+            )
             recording.write(keys.twin(FLEET, "status"), encode(end), at + 2, at + 2)
         if states:
             for k, rid in enumerate(network.ids):
@@ -327,26 +329,33 @@ def _deepest_parentheses(text: str) -> int:
     return deepest
 
 
-def test_a_trial_stopped_early_is_reported_cut_short_not_done(
-    tmp_path: Path, cohesive: Callable[..., Outcome]
+@pytest.mark.parametrize(
+    ("phase", "reason", "said"),
+    [
+        ("done", "", ""),  # a twin that says done when told to stop
+        ("stopped", "stopped by operator", " (stopped by operator)"),
+    ],
+)
+def test_a_trial_stopped_early_is_reported_cut_short(
+    phase: Phase, reason: str, said: str, tmp_path: Path, cohesive: Callable[..., Outcome]
 ) -> None:
-    # The twin says done when stopped (Ctrl-C on `cohesive up`): 300 steps of its 4000 here.
-    stopped = make_recording(tmp_path / "stopped.mcap", "dsr", 300, twin_end=("done", 4000))
-    outcome = cohesive("report", str(stopped.path), "--out", str(tmp_path / "a"))
+    # Ctrl-C on `cohesive up` (or cohesive stop) after 300 of the twin's 4000 steps.
+    cut = make_recording(tmp_path / "cut.mcap", "dsr", 300, twin_end=(phase, 4000, reason))
+    outcome = cohesive("report", str(cut.path), "--out", str(tmp_path / "a"))
     heading = outcome.out.splitlines()[0]
     assert heading.endswith(
         "300 steps of 0.03 s from step 0; cut short: the twin was running at step 300 of 4000 "
-        "when it was stopped"
+        f"when it was stopped{said}"
     ), heading
-    assert "twin done" not in outcome.out
-    values = cohesive("report", str(stopped.path), "--json", "--out", str(tmp_path / "a")).json()
-    assert (values["twin_phase"], values["twin_steps"], values["cut_short"]) == ("done", 4000, True)
+    assert f"twin {phase}" not in outcome.out
+    values = cohesive("report", str(cut.path), "--json", "--out", str(tmp_path / "a")).json()
+    assert (values["twin_phase"], values["twin_steps"], values["cut_short"]) == (phase, 4000, True)
 
-    # Done 1 s before its planned end: within what a real-time `cohesive up` leaves its twin
-    # (at its last step, lockstep, see the recorded trial above).
-    whole = make_recording(tmp_path / "whole.mcap", "dsr", 300, twin_end=("done", 333))
+    # Ended 1 s before its planned end: within what a real-time `cohesive up` leaves its twin
+    # (a lockstep twin ends at its last step, see the recorded trial above).
+    whole = make_recording(tmp_path / "whole.mcap", "dsr", 300, twin_end=(phase, 333, reason))
     outcome = cohesive("report", str(whole.path), "--out", str(tmp_path / "b"))
-    assert outcome.out.splitlines()[0].endswith("from step 0; twin done"), outcome.out
+    assert outcome.out.splitlines()[0].endswith(f"from step 0; twin {phase}{said}"), outcome.out
 
 
 def test_three_recordings_are_an_error_of_report_itself(

@@ -208,7 +208,7 @@ def _feed(fleet: FleetState, *messages: TwinStatus | Snapshot | RobotState) -> N
 
 
 def test_a_twin_repeating_its_phase_is_one_trial_and_ready_again_is_the_next() -> None:
-    phases = ("ready", "running", "done", "failed")
+    phases = ("ready", "running", "done", "stopped", "failed")
     begins = {
         (before, after)
         for before in phases
@@ -218,8 +218,10 @@ def test_a_twin_repeating_its_phase_is_one_trial_and_ready_again_is_the_next() -
     assert begins == {
         ("running", "ready"),
         ("done", "ready"),
+        ("stopped", "ready"),
         ("failed", "ready"),
         ("done", "running"),
+        ("stopped", "running"),
         ("failed", "running"),
     }
     others = status("running", agents=("r1",), virtual=("r2", "r3", "r4"))

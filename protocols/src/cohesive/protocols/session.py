@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Literal
 
@@ -75,11 +76,15 @@ def _connect_endpoints(options: NetworkOptions, mode: Mode) -> tuple[str, ...]:
     return (DEFAULT_ENDPOINT,)
 
 
-def open_session(options: NetworkOptions, mode: Mode) -> zenoh.Session:
+def open_session(
+    options: NetworkOptions, mode: Mode, settings: Mapping[str, object] | None = None
+) -> zenoh.Session:
     """Open a session; a UserError names the flag behind a failure: --listen when an endpoint
     cannot be listened on, --connect when no router answers, --zenoh-config when the endpoint
-    came from the file."""
+    came from the file. ``settings``: Zenoh config keys to set on top (key → JSON value)."""
     config = session_config(options, mode)
+    for key, value in (settings or {}).items():
+        _insert(config, key, value, key)
     try:
         return zenoh.open(config)
     except zenoh.ZError as exc:

@@ -74,12 +74,12 @@ def starts_trial(previous: TwinStatus, status: TwinStatus) -> bool:
     """Whether ``status`` begins another trial than ``previous`` did: the twin ready again
     after it ran or ended, running again after it ended, or with other agents or virtual
     robots (a twin repeats its phase once a second, and a trial goes ready → running →
-    done or failed)."""
+    done, stopped or failed)."""
     if (set(previous.agents), set(previous.virtual)) != (set(status.agents), set(status.virtual)):
         return True
     if status.phase == "ready":
         return previous.phase != "ready"
-    return status.phase == "running" and previous.phase in ("done", "failed")
+    return status.phase == "running" and previous.phase in ("done", "stopped", "failed")
 
 
 @dataclass

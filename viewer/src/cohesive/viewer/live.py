@@ -14,7 +14,6 @@ one appears, and joins the next after that one goes away. Its subscriptions carr
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
 from typing import Any
@@ -22,8 +21,7 @@ from typing import Any
 import zenoh
 
 from cohesive.protocols import keys
-from cohesive.protocols.errors import UserError
-from cohesive.protocols.session import NetworkOptions, session_config
+from cohesive.protocols.session import NetworkOptions, open_session
 from cohesive.viewer.fleet import FleetState
 
 CAPACITY = 1 << 17
@@ -38,7 +36,6 @@ def open_watching(options: NetworkOptions) -> zenoh.Session:
     """The viewer's session: a peer that connects to ``options``' endpoints in the background
     and keeps trying; it never waits for a router. UserError when Zenoh refuses to open it
     (a --listen endpoint taken, say)."""
-    config = session_config(options, "peer")
     settings: dict[str, object] = {
         "connect/timeout_ms": -1,  # with exit_on_failure false: keep trying, in the background
         "connect/exit_on_failure": False,
@@ -50,13 +47,7 @@ def open_watching(options: NetworkOptions) -> zenoh.Session:
     }
     if not options.listen and not options.config_file:
         settings["listen/endpoints"] = []
-    for key, value in settings.items():
-        config.insert_json5(key, json.dumps(value))
-    try:
-        return zenoh.open(config)
-    except zenoh.ZError as exc:
-        flag = "--zenoh-config" if options.config_file else "--listen"
-        raise UserError(f"{flag}: cannot open a Zenoh session: {exc}") from None
+    return open_session(options, "peer", settings)
 
 
 class Watch:

@@ -100,8 +100,8 @@ class TrialReport:
     twin_steps: int | None
     """Steps the twin was to run (its status), None if no status was recorded."""
     cut_short: bool
-    """The twin said done well before its planned steps: the trial was stopped early (Ctrl-C,
-    a stop command), and its phase at the cut was running."""
+    """The twin ended (done or stopped) well before its planned steps: the trial was stopped
+    early (Ctrl-C, cohesive stop), and its phase at the cut was running."""
     complete: bool
     """The file was finished; else it was cut off and ``stopped`` says where."""
     stopped: str
@@ -195,8 +195,10 @@ def analyse(recorded: Recorded) -> TrialReport:
 
 def cut_short(status: TwinStatus, last_step: int, dt: float) -> bool:
     """Whether a twin that reported ``status`` last, with ``last_step`` the last snapshot
-    recorded, was stopped early: done, more than ``RUNS_ON`` before its planned end."""
-    return status.phase == "done" and status.steps - last_step > round(RUNS_ON / dt)
+    recorded, was stopped early: done or stopped more than ``RUNS_ON`` before its planned end
+    (a real-time `cohesive up` stops its twin within that margin once the trial is in)."""
+    ended = status.phase in ("done", "stopped")
+    return ended and status.steps - last_step > round(RUNS_ON / dt)
 
 
 def baseline_and_dsr(reports: Sequence[TrialReport]) -> tuple[TrialReport, TrialReport]:

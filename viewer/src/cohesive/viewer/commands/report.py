@@ -108,6 +108,7 @@ def _heading(report: TrialReport) -> str:
         twin = (
             f"; cut short: the twin was running at step {report.first_step + report.steps} "
             f"of {report.twin_steps} when it was stopped"
+            + (f" ({report.twin_reason})" if report.twin_reason else "")
         )
     return (
         f"{report.file}: {scenario}, law {report.law or 'unknown'} (from {report.law_from}); "
