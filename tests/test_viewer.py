@@ -537,10 +537,11 @@ def test_the_networked_viewer_modules_never_publish_query_or_declare_callables(
 
 
 def test_no_other_viewer_module_touches_the_network() -> None:
-    recorder = {"recorder.py", "commands/record.py"}  # subscribe only; checked by their tests
+    # These subscribe only, as test_recorder and test_foxglove_bridge check.
+    observers = {"recorder.py", "commands/record.py", "foxglove_bridge.py", "commands/foxglove.py"}
     for module in sorted(VIEWER.rglob("*.py")):
         name = module.relative_to(VIEWER).as_posix()
-        if name in NETWORKED or name in recorder:
+        if name in NETWORKED or name in observers:
             continue
         text = module.read_text(encoding="utf-8")
         assert "zenoh" not in text, name
