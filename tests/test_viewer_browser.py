@@ -147,7 +147,7 @@ def test_a_viewer_started_first_follows_two_trials_in_one_browser_session() -> N
         child.wait_said("waiting for fleet")
         browser = playwright.chromium.launch(executable_path=executable, args=CHROMIUM_ARGS)
         try:
-            page = browser.new_page(viewport={"width": 1400, "height": 1000})
+            page = browser.new_page(viewport={"width": 900, "height": 700})  # less to draw
             page.goto(child.url)
             status = page.get_by_text("phase ", exact=False).first
             waiting = f"waiting for fleet '{fleet}' on {endpoint} …"
