@@ -474,6 +474,8 @@ class Launcher:
             self.observed.changed.clear()
         # "done" and the last snapshot travel on different keys, in no guaranteed order.
         self._wait(self._snapshots_from(last), "the last snapshot", GRACE)
+        if realtime:  # the twin runs out its margin and says "done": no stop ends a whole trial
+            self._wait(self._twin_phase("done"), "the twin to finish", VERDICT_WAIT + GRACE)
         return self._metrics(first, steps)
 
     def _raise_if_stopped(self, first: int, steps: int) -> None:
