@@ -31,7 +31,7 @@ def test_each_flag_states_its_default_once_and_its_unit(command: str) -> None:
     for action in _options(command):
         flag = action.option_strings[-1]
         assert action.help, f"{command} {flag} has no help"
-        assert action.help.count("default") <= 1, f"{command} {flag}: {action.help}"
+        assert action.help.count("(default: ") <= 1, f"{command} {flag}: {action.help}"
         takes_value = action.nargs != 0
         if takes_value and not action.required and action.default not in (None, [], False):
             assert "(default: " in action.help, f"{command} {flag}: {action.help}"

@@ -188,6 +188,29 @@ def add_network_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_router_arguments(parser: argparse.ArgumentParser) -> None:
+    """--listen and --zenoh-config, what a router takes: it connects nowhere and serves every
+    fleet."""
+    group = parser.add_argument_group("network")
+    group.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help=f"Zenoh endpoint to listen on; repeatable (default: {DEFAULT_ENDPOINT})",
+    )
+    group.add_argument(
+        "--zenoh-config",
+        metavar="FILE",
+        help="standard Zenoh JSON5 config (default: none, loopback without scouting)",
+    )
+
+
+def router_options(args: argparse.Namespace) -> NetworkOptions:
+    """The NetworkOptions of ``cohesive router``'s flags."""
+    return NetworkOptions(listen=tuple(args.listen), config_file=args.zenoh_config).for_router()
+
+
 def network_options(args: argparse.Namespace) -> NetworkOptions:
     """The NetworkOptions given on the command line."""
     return NetworkOptions(

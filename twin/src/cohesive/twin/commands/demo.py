@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
 
 from cohesive.protocols.session import NetworkOptions, add_network_arguments
+from cohesive.twin.commands.flags import positive
 
 if TYPE_CHECKING:
     from cohesive.twin.launcher import Plan
@@ -38,7 +39,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cohesive demo``."""
     parser.add_argument("--scenario", metavar="FILE", help="default: the shipped paper.toml")
     parser.add_argument(
-        "--duration", type=float, default=DURATION, metavar="S", help="seconds per law"
+        "--duration",
+        type=positive,
+        default=DURATION,
+        metavar="S",
+        help=f"length of each law's trial [s] (default: {DURATION:g})",
     )
     parser.add_argument(
         "--port",

@@ -16,20 +16,20 @@ import sys
 import threading
 from typing import TextIO
 
-from cohesive.protocols.session import add_network_arguments
+from cohesive.protocols.session import add_router_arguments
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cohesive router``."""
-    add_network_arguments(parser)
+    add_router_arguments(parser)
 
 
 def run(args: argparse.Namespace, out: TextIO) -> int:
     """Route until SIGINT or SIGTERM; returns the exit code."""
     from cohesive.agent.process import stop_on_signals
-    from cohesive.protocols.session import network_options, open_session
+    from cohesive.protocols.session import open_session, router_options
 
-    options = network_options(args).for_router()
+    options = router_options(args)
     done = threading.Event()
     with open_session(options, "router"), stop_on_signals(done.set):
         out.write(f"router listening on {', '.join(options.listen)}\n")
