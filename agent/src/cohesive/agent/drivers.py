@@ -18,6 +18,7 @@ import numpy as np
 import numpy.typing as npt
 
 from cohesive.agent.clock import Clock
+from cohesive.agent.motion import Motion
 
 Array = npt.NDArray[np.float64]
 
@@ -128,18 +129,14 @@ class SimDriver(ConnectedOnEnter):
         self._clock = clock
         self._forces = forces
         self._max_speed = max_speed
-        self._origin = np.zeros(3)
-        self._since = clock.now()
-        self._velocity = np.zeros(3)
-        self._duration = 0.0
+        self._motion = Motion(np.zeros(3), np.zeros(3), clock.now(), 0.0)
 
     def connect(self) -> None:
         """Nothing to open."""
 
     def position(self) -> Array:
         """Where the ideal actuator is now [m]."""
-        moving = min(max(self._clock.now() - self._since, 0.0), self._duration)
-        return self._origin + self._velocity * moving
+        return self._motion.at(self._clock.now())
 
     def read(self) -> Reading:
         """Position now, and the force the source gives for it."""
@@ -159,10 +156,7 @@ class SimDriver(ConnectedOnEnter):
             speed = float(np.linalg.norm(sent))
             if speed > self._max_speed:
                 sent = sent * (self._max_speed / speed)
-        self._origin = self.position()
-        self._since = self._clock.now()
-        self._velocity = sent
-        self._duration = duration
+        self._motion = Motion(self.position(), sent, self._clock.now(), duration)
         return sent
 
     def stop(self) -> None:

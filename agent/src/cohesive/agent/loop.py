@@ -20,6 +20,7 @@ import numpy.typing as npt
 from cohesive.agent.clock import Clock, FakeClock
 from cohesive.agent.controller import Controller, SourceFilter
 from cohesive.agent.drivers import Driver, HeldForce, Reading
+from cohesive.agent.motion import Motion
 from cohesive.agent.transport import Inbound, Transport
 from cohesive.agent.validation import (
     goal_problem,
@@ -235,8 +236,8 @@ class AgentLoop:
         duration = self.scenario.dt
         if deadline is not None:
             now = self.clock.now()
-            moved = max(min(now, self._command_end) - reading.time, 0.0)
-            origin = reading.position + self._velocity * moved
+            rest = self._command_end - reading.time
+            origin = Motion(reading.position, self._velocity, reading.time, rest).at(now)
             duration = max(deadline - now, MIN_REMAINING * self.scenario.dt)
             target = reading.position + velocity * self.scenario.dt
             velocity = (target - origin) / duration

@@ -24,6 +24,7 @@ import serial
 
 from cohesive.agent.clock import Clock
 from cohesive.agent.drivers import Array, ConnectedOnEnter, ForceSource, Reading
+from cohesive.agent.motion import Motion
 from cohesive.protocols.errors import UserError
 from cohesive.protocols.serial_link import (
     Capabilities,
@@ -256,9 +257,9 @@ class SerialDriver(ConnectedOnEnter):
             velocity, start, end = self._velocity, self._command_start, self._command_end
         if report is None or tare is None or home is None:
             return Reading(now, np.zeros(3), None, fault=problem or "no sensor report yet")
-        position = np.array(report.position, dtype=np.float64) - home
-        moved = max(min(now, end) - max(sampled, start), 0.0)
-        position = position + velocity * moved
+        since = max(sampled, start)  # the rest of the command, from the report on
+        reported = np.array(report.position, dtype=np.float64) - home
+        position = Motion(reported, velocity, since, end - since).at(now)
         if not problem and now - sampled > self.config.report_timeout:
             problem = f"no sensor report for {1e3 * (now - sampled):.0f} ms"
         if not problem and report.status & Status.ESTOP_LATCHED:

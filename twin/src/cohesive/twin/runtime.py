@@ -13,13 +13,13 @@ from __future__ import annotations
 import math
 import queue
 import threading
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from cohesive.agent.clock import Clock
+from cohesive.agent.motion import Motion
 from cohesive.agent.validation import (
     goal_problem,
     law_change_problem,
@@ -52,17 +52,6 @@ STATUS_PERIOD = 1.0
 
 class TrialError(RuntimeError):
     """The trial cannot go on (a robot vanished, a lockstep step timed out)."""
-
-
-@dataclass
-class Motion:
-    """Where a block of robots was at ``since``, how fast it moves and for how long before it
-    holds [m, m/s, s, s]."""
-
-    origin: Array
-    velocity: Array
-    since: float
-    duration: float
 
 
 STOPPED_BY_OPERATOR = "stopped by operator"
@@ -106,6 +95,7 @@ class Twin:
         self.positions = np.zeros((network.size, 3))
         still = np.zeros((len(virtual), 3))
         self.motion = Motion(still, still, clock.now(), 0.0)
+        """The virtual block's motion since its last tick (real time)."""
         self.started = threading.Event()
         self.finished = threading.Event()
         self.stop_reason = ""
@@ -237,23 +227,25 @@ class Twin:
         """Positions [m] at ``when`` of ``robots`` (scenario indices; default: all), each
         following its last command."""
         targets = np.arange(self.network.size) if robots is None else robots
-        out = np.empty((len(targets), 3))
+        origin, velocity = np.zeros((len(targets), 3)), np.zeros((len(targets), 3))
+        since, hold = np.zeros(len(targets)), np.zeros(len(targets))  # unheard agents: at home
         slots = self._slot[targets]
         virtual = slots >= 0
         with self.node.lock:
             for row in np.flatnonzero(~virtual):
                 received = self.node.latest.get(self.network.ids[targets[row]])
-                if received is None:
-                    out[row] = 0.0
-                    continue
-                state = received.state
-                ahead = min(max(when - received.commanded, 0.0), state.hold_after)
-                out[row] = np.add(state.origin, np.multiply(state.velocity, ahead))
-            motion = self.motion
-        ahead = min(max(when - motion.since, 0.0), motion.duration)
-        block = slots[virtual]
-        out[virtual] = motion.origin[block] + motion.velocity[block] * ahead
-        return out
+                if received is not None:
+                    origin[row] = received.state.origin
+                    velocity[row] = received.state.velocity
+                    since[row] = received.commanded
+                    hold[row] = received.state.hold_after
+            block = self.motion
+        rows = slots[virtual]
+        origin[virtual] = block.origin[rows]
+        velocity[virtual] = block.velocity[rows]
+        since[virtual] = block.since
+        hold[virtual] = block.hold
+        return Motion(origin, velocity, since, hold).at(when)
 
     def run_lockstep(self, timeout: float) -> None:
         """Run every step in lockstep; TrialError when an agent misses a step for ``timeout`` s."""
