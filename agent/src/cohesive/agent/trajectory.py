@@ -8,6 +8,8 @@ Pure: the caller keeps the previous values, so a leader can change its goal at a
 
 from __future__ import annotations
 
+import itertools
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import TypeVar
 
@@ -35,17 +37,27 @@ class TustinLowPass:
         return self.a * y_d_prev + self.b * (target + target_prev)
 
 
-def filtered_step(
-    step: npt.ArrayLike, cutoff: float, dt: float, steps: int
-) -> npt.NDArray[np.float64]:
-    """y_d[m] for m = 0…steps−1 when y_ds[m] = ``step`` for m > 0 and 0 at m = 0 [m].
+def filtered_step_stream(
+    step: npt.ArrayLike, cutoff: float, dt: float
+) -> Iterator[npt.NDArray[np.float64]]:
+    """y_d[m] for m = 0, 1, … without end when y_ds[m] = ``step`` for m > 0 and 0 at m = 0 [m].
 
-    Returns shape (steps, *shape of step).
+    One value at a time, so a run of any length needs O(1) memory.
     """
     target = np.asarray(step, dtype=np.float64)
     low_pass = TustinLowPass.design(cutoff, dt)
-    out = np.zeros((steps, *target.shape))
-    zero = np.zeros_like(target)
-    for m in range(1, steps):
-        out[m] = low_pass.update(out[m - 1], target, target if m > 1 else zero)
-    return out
+    value = np.zeros_like(target)
+    yield value
+    value = low_pass.update(value, target, np.zeros_like(target))
+    while True:
+        yield value
+        value = low_pass.update(value, target, target)
+
+
+def filtered_step(
+    step: npt.ArrayLike, cutoff: float, dt: float, steps: int
+) -> npt.NDArray[np.float64]:
+    """y_d[m] for m = 0…steps−1 of ``filtered_step_stream``; shape (steps, *shape of step)."""
+    shape = np.shape(step)
+    values = itertools.islice(filtered_step_stream(step, cutoff, dt), steps)
+    return np.array(list(values), dtype=np.float64).reshape(steps, *shape)

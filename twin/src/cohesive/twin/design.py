@@ -13,27 +13,52 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from scipy.optimize import brentq
+from scipy.optimize import brentq, minimize_scalar
 
 from cohesive.agent.gains import baseline_gamma_max, dsr_spectral_radius, lemma1_beta_max
+from cohesive.agent.trajectory import filtered_step_stream
 from cohesive.protocols.errors import UserError
-from cohesive.protocols.scenario import Law, LawKind
+from cohesive.protocols.scenario import Law, LawKind, Trajectory
 from cohesive.twin.network import Network, Spectrum
-from cohesive.twin.simulate import simulate
+from cohesive.twin.simulate import (
+    Progress,
+    SimSummary,
+    planned_steps,
+    seconds_per_step,
+    simulate_summary,
+)
 from cohesive.twin.stability import (
     DELAY_ANALYSIS_MAX_ROBOTS,
+    baseline_decay_rate,
     baseline_spectral_radius,
     delay_margin_steps,
+    dsr_decay_rate,
     settling_time,
+    settling_time_from_rate,
     stale_force_spectral_radius,
 )
+from cohesive.twin.step_speed import baseline_peak_speed, dsr_recurrence, peak_speed
 
 Array = npt.NDArray[np.float64]
+
+SEARCH_RTOL = 1e-12
+"""Relative tolerance of the scalar searches on α and β: far below the 6 digits reported."""
+
+BETA_SEARCH_XTOL = 1e-3
+"""Tolerance, relative to the ceiling, of the search for some β that tolerates the delay."""
+
+SLOWEST_DECAY_PER_STEP = 2.0**-53
+"""1 − ρ = 4δt/T below this makes ρ = 1 in double precision: positions would never settle."""
+
+SPEED_REDUCTION = 0.9
+SPEED_REDUCTIONS = 60
+"""β is lowered in 10 % steps, at most 60 times (to 0.9⁶⁰ ≈ 0.2 % of Remark 2's value)."""
 
 DELAY_SETTLING_SLACK = 1.01
 """A delay-tolerant β may stretch the settling time by at most 1 %."""
@@ -80,11 +105,18 @@ def remark_beta(spectrum: Spectrum) -> float:
 
 def dsr_settling_time(modes: Array, alpha: float, beta: float, dt: float) -> float:
     """Eq. 8 applied to the largest Eq. 15 root [s]."""
-    return settling_time(dsr_spectral_radius(modes, alpha, beta, dt), dt)
+    return settling_time_from_rate(dsr_decay_rate(modes, alpha, beta, dt), dt)
 
 
-def dsr_alpha_for(settling: float, beta: float, spectrum: Spectrum, dt: float) -> float:
-    """α [1/s] whose DSR settling time equals ``settling`` [s] for this β (Lemma 1 respected)."""
+def _fastest_alpha(beta: float, spectrum: Spectrum, dt: float) -> float:
+    """α [1/s] of the fastest DSR settling for this β, within Lemma 1's range.
+
+    For fixed β the slowest decay rate r(α) = −ln ρ is quasi-concave on Lemma 1's range
+    0 < α < (4/(βλ_max) − 2)/δt: per mode the slower root leaves 1 as α grows, meets the faster
+    one at √(1 − βλ) and then |z| grows to 1, and a minimum of quasi-concave functions is
+    quasi-concave; so a bounded scalar search finds its maximum. It minimises ρ − 1 =
+    expm1(−r), which stays finite where a root is 0 (r = ∞) and exact where ρ is near 1.
+    """
     room = 4.0 / (beta * spectrum.lambda_max) - 2.0
     if room <= 0.0:
         raise DesignError(
@@ -92,71 +124,101 @@ def dsr_alpha_for(settling: float, beta: float, spectrum: Spectrum, dt: float) -
             f"{lemma1_beta_max(spectrum.lambda_max, 0.0, dt):.6g} m/N)"
         )
     modes = spectrum.modes()
-    grid = np.geomspace(1e-6 / dt, 0.999 * room / dt, 400)
-    times = np.array([dsr_settling_time(modes, a, beta, dt) for a in grid])
-    fastest = int(np.argmin(times))
-    if times[fastest] > settling:
+    alpha_max = room / dt
+    best = minimize_scalar(
+        lambda alpha: math.expm1(-dsr_decay_rate(modes, alpha, beta, dt)),
+        bounds=(0.0, alpha_max),
+        method="bounded",
+        options={"xatol": SEARCH_RTOL * alpha_max},
+    )
+    return float(best.x)
+
+
+def dsr_alpha_for(settling: float, beta: float, spectrum: Spectrum, dt: float) -> float:
+    """α [1/s] whose DSR settling time equals ``settling`` [s] for this β (Lemma 1 respected).
+
+    Below the fastest α (``_fastest_alpha``) the settling time falls monotonically with α, so
+    brentq between it and a slower α. That slower α: every mode's root nearest 1 is at least
+    1 − 2αδt (w ≤ 2p/q in ``dsr_decay_rate``), so T(α) ≥ 2(1 − 2αδt)/α, which exceeds T at
+    α = 1/T whenever T > 4δt; halving covers the rest, and ends by α = 0 at the latest, where
+    nothing decays.
+    """
+    modes = spectrum.modes()
+    needed = 4.0 * dt / settling
+
+    def surplus(alpha: float) -> float:
+        return dsr_decay_rate(modes, alpha, beta, dt) - needed
+
+    fastest = _fastest_alpha(beta, spectrum, dt)
+    if surplus(fastest) < 0.0:
         raise DesignError(
             f"--settling-time: {settling:g} s is faster than the DSR law can settle with "
-            f"beta = {beta:g} m/N; allowed: T ≥ {times[fastest]:.4g} s"
+            f"beta = {beta:g} m/N; allowed: T ≥ "
+            f"{dsr_settling_time(modes, fastest, beta, dt):.4g} s"
         )
-    slow = int(np.flatnonzero(times[: fastest + 1] > settling)[-1])
-    return float(
-        brentq(
-            lambda a: dsr_settling_time(modes, a, beta, dt) - settling,
-            grid[slow],
-            grid[slow + 1],
-            xtol=1e-12,
-            rtol=1e-12,
-        )
-    )
+    slow = min(1.0 / settling, fastest)
+    while surplus(slow) >= 0.0:
+        slow /= 2.0
+    tolerance = max(SEARCH_RTOL * slow, math.ulp(0.0))
+    return float(brentq(surplus, slow, fastest, xtol=tolerance, rtol=SEARCH_RTOL))
 
 
 def unit_step_speeds(
     network: Network, gains: Gains, dt: float, settling: float
 ) -> tuple[float, float]:
-    """Largest speed [m/s] of (baseline, DSR) over 2T after a 1 m step of y_d along x."""
+    """Largest speed [m/s] of (baseline, DSR) over 2T after a 1 m step of y_d along x.
+
+    Equal to simulating the 2T/δt steps (``cohesive.twin.step_speed`` says why it stops early).
+    """
     steps = math.ceil(2.0 * settling / dt)
-    source = np.zeros((steps, 3))
-    source[:, 0] = 1.0
+    what = f"--settling-time: the unit-step speed check at T = {settling:g} s"
     return (
-        simulate(network, gains.law("baseline"), dt, source).max_speed_m_s,
-        simulate(network, gains.law("dsr"), dt, source).max_speed_m_s,
+        baseline_peak_speed(network, gains.gamma, dt, steps, what),
+        peak_speed(network, dsr_recurrence(gains.alpha, gains.beta, dt), dt, steps, what=what),
     )
 
 
 def delay_tolerant_beta(
     network: Network, settling: float, dt: float, stale_steps: int, ceiling: float
 ) -> float:
-    """Largest β ≤ ``ceiling`` settling within 1 % of T with forces ``stale_steps`` old."""
+    """Largest β ≤ ``ceiling`` settling within 1 % of T with forces ``stale_steps`` old.
+
+    excess(β) is the stale-force spectral radius minus the 1 % slower ρ where α(β) exists, and
+    the DSR's shortfall in decay rate where it does not. It falls as β falls from the ceiling
+    (less reinforcement tolerates stale forces) until α(β) no longer reaches T: a bounded scalar
+    search finds a β that works, then brentq the largest one. A coarse search suffices
+    (``BETA_SEARCH_XTOL``): it only has to land among the βs that work.
+    """
     if network.size > DELAY_ANALYSIS_MAX_ROBOTS:
         raise DesignError(
             f"--sensing-delay: the delay analysis is dense and supports at most "
             f"{DELAY_ANALYSIS_MAX_ROBOTS} robots; this network has {network.size}"
         )
     slowest = math.exp(-4.0 * dt / (DELAY_SETTLING_SLACK * settling))
+    spectrum = network.spectrum
 
-    def keeps_settling(beta: float) -> bool:
+    def excess(beta: float) -> float:
         try:
-            alpha = dsr_alpha_for(settling, beta, network.spectrum, dt)
+            alpha = dsr_alpha_for(settling, beta, spectrum, dt)
         except DesignError:
-            return False
-        return stale_force_spectral_radius(network, alpha, beta, dt, stale_steps) <= slowest
+            best = _fastest_alpha(beta, spectrum, dt)
+            return 4.0 * dt / settling - dsr_decay_rate(spectrum.modes(), best, beta, dt)
+        return stale_force_spectral_radius(network, alpha, beta, dt, stale_steps) - slowest
 
-    if keeps_settling(ceiling):
+    if excess(ceiling) <= 0.0:
         return ceiling
-    candidates = ceiling * np.geomspace(1.0, 1e-3, 61)
-    feasible = [k for k, beta in enumerate(candidates) if keeps_settling(beta)]
-    if not feasible:
+    found = minimize_scalar(
+        excess,
+        bounds=(0.0, ceiling),
+        method="bounded",
+        options={"xatol": BETA_SEARCH_XTOL * ceiling},
+    )
+    if found.fun > 0.0:
         raise DesignError(
             f"--sensing-delay: no beta keeps the {settling:g} s settling time with force "
             f"readings {stale_steps} steps old; allow a longer --settling-time"
         )
-    low, high = float(candidates[feasible[0]]), float(candidates[feasible[0] - 1])
-    for _ in range(40):
-        middle = 0.5 * (low + high)
-        low, high = (middle, high) if keeps_settling(middle) else (low, middle)
-    return low
+    return float(brentq(excess, float(found.x), ceiling, rtol=SEARCH_RTOL))
 
 
 def select_gains(network: Network, dt: float, settling: float, stale_steps: int = 0) -> Gains:
@@ -168,17 +230,23 @@ def _select(
     network: Network, dt: float, settling: float, stale_steps: int
 ) -> tuple[Gains, tuple[float, float]]:
     """The gains and their (baseline, DSR) unit-step speeds [m/s]."""
+    if settling > 4.0 * dt / SLOWEST_DECAY_PER_STEP:
+        raise DesignError(
+            f"--settling-time: {settling:g} s is so slow that the decay per step, exp(−4δt/T), "
+            f"is 1 in double precision; allowed: T ≤ {4.0 * dt / SLOWEST_DECAY_PER_STEP:.3g} s "
+            f"at dt = {dt:g} s"
+        )
     spectrum = network.spectrum
     gamma = baseline_gamma_for(settling, spectrum, dt)
     beta = remark_beta(spectrum)
     if stale_steps:
         beta = delay_tolerant_beta(network, settling, dt, stale_steps, beta)
-    for _ in range(60):
+    for _ in range(SPEED_REDUCTIONS):
         gains = Gains(gamma, dsr_alpha_for(settling, beta, spectrum, dt), beta)
         baseline_speed, dsr_speed = unit_step_speeds(network, gains, dt, settling)
         if dsr_speed <= baseline_speed:
             return gains, (baseline_speed, dsr_speed)
-        beta *= 0.9
+        beta *= SPEED_REDUCTION
     raise DesignError(
         f"--settling-time: no beta keeps the DSR unit-step speed below the baseline's "
         f"({baseline_speed:.4g} m/s) at T = {settling:g} s"
@@ -257,8 +325,10 @@ class Design:
             "lemma1_beta_max": lemma1_beta_max(s.lambda_max, g.alpha, self.dt),
             "stable": bool(rho_b < 1.0 and rho_d < 1.0),
             "target_settling_time": self.target_settling_time,
-            "settling_time_baseline": settling_time(rho_b, self.dt),
-            "settling_time_dsr": settling_time(rho_d, self.dt),
+            "settling_time_baseline": settling_time_from_rate(
+                baseline_decay_rate(g.gamma, s.modes()), self.dt
+            ),
+            "settling_time_dsr": dsr_settling_time(s.modes(), g.alpha, g.beta, self.dt),
             "unit_step_speed_baseline_m_s": self.unit_step_speed_baseline,
             "unit_step_speed_dsr_m_s": self.unit_step_speed_dsr,
             "delay_margin_steps": self.delay_margin_steps,
@@ -280,24 +350,21 @@ def design(
     settling: float,
     *,
     stale_steps: int = 0,
-    source: Array | None = None,
+    trajectory: TrajectoryRun | None = None,
 ) -> Design:
-    """Select gains and analyse them; ``source`` (y_d per step [m]) adds trajectory figures."""
+    """Select gains and analyse them; ``trajectory`` adds the speeds and D̄ on a trajectory."""
     gains, (speed_b, speed_d) = _select(network, dt, settling, stale_steps)
     margin = delay_margin_steps(network, gains.alpha, gains.beta, dt)
     trajectory_b = trajectory_d = deformation_nominal = deformation_delayed = None
-    if source is not None:
-        trajectory_b = simulate(network, gains.law("baseline"), dt, source).max_speed_m_s
-        delayed = simulate(network, gains.law("dsr"), dt, source, stale_steps=stale_steps)
-        trajectory_d = delayed.max_speed_m_s
-        deformation_delayed = delayed.max_deformation_m
+    if trajectory is not None:
+        nominal = select_gains(network, dt, settling) if stale_steps else gains
+        runs = [(gains.law("baseline"), 0), (gains.law("dsr"), stale_steps)]
         if stale_steps:
-            nominal = select_gains(network, dt, settling)
-            deformation_nominal = simulate(
-                network, nominal.law("dsr"), dt, source
-            ).max_deformation_m
-        else:
-            deformation_nominal = deformation_delayed
+            runs.append((nominal.law("dsr"), 0))
+        found = trajectory.run(network, dt, runs)
+        trajectory_b, trajectory_d = found[0].max_speed_m_s, found[1].max_speed_m_s
+        deformation_delayed = found[1].max_deformation_m
+        deformation_nominal = found[-1].max_deformation_m
     return Design(
         gains=gains,
         spectrum=network.spectrum,
@@ -312,3 +379,44 @@ def design(
         max_deformation_nominal=deformation_nominal,
         max_deformation=deformation_delayed,
     )
+
+
+def _label(law: Law, stale_steps: int) -> str:
+    return f"{law.kind}, forces {stale_steps} steps old" if stale_steps else law.kind
+
+
+@dataclass(frozen=True)
+class TrajectoryRun:
+    """A scenario's trajectory (Eq. 16) to try designs on, streamed one step at a time."""
+
+    trajectory: Trajectory
+    duration: str
+    """Where the run's length comes from, for a refusal (e.g. "paper.toml: trajectory.duration
+    = 120 s at dt = 0.03 s")."""
+    progress: Callable[[str], Progress | None] = lambda label: None
+    """A progress callback per run, given the run's label."""
+
+    def run(self, network: Network, dt: float, runs: list[tuple[Law, int]]) -> list[SimSummary]:
+        """Simulate each (law, stale force steps), refused when all would need more than
+        ``SIMULATION_LIMIT_S`` of computing."""
+        t = self.trajectory
+
+        def source() -> Iterator[Array]:
+            return filtered_step_stream(t.step, t.cutoff, dt)
+
+        cost = sum(seconds_per_step(network, law, dt, source()) for law, _ in runs)
+        steps = planned_steps(t.duration, dt, cost, self.duration)
+        target = np.asarray(t.step, dtype=np.float64)
+        return [
+            simulate_summary(
+                network,
+                law,
+                dt,
+                source(),
+                steps,
+                target,
+                stale_steps=stale,
+                progress=self.progress(_label(law, stale)),
+            )
+            for law, stale in runs
+        ]

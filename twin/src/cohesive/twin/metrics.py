@@ -67,20 +67,33 @@ def largest_norm(vectors: Array) -> float:
     return float(np.sqrt(np.max(np.einsum("ij,ij->i", values, values))))
 
 
+def _running_max(current: float, value: float) -> float:
+    """max(current, value), where NaN (a diverged run) wins and stays, as in ndarray.max."""
+    if math.isnan(current) or math.isnan(value):
+        return math.nan
+    return max(current, value)
+
+
 SETTLING_BAND = 0.02
 """Settled means within 2 % of the step's size of the final position, and staying there."""
 
 
 class TrialMetrics:
     """Per-sample D[m] and largest force, the largest speed and the 2 % settling time, from
-    positions [m] and forces [N] observed once per δt, in order (simulator and launcher)."""
+    positions [m] and forces [N] observed once per δt, in order (simulator and launcher).
 
-    def __init__(self, target: Array, dt: float, samples: int) -> None:
+    ``samples`` = None keeps only the running maxima (O(1) memory for any run length).
+    """
+
+    def __init__(self, target: Array, dt: float, samples: int | None) -> None:
         self.dt = dt
         self._target = np.asarray(target, dtype=np.float64)
         self._band = SETTLING_BAND * float(np.linalg.norm(self._target))
-        self.deformation = np.empty(samples)
-        self.largest_force = np.empty(samples)
+        self.deformation = np.empty(samples or 0)
+        self.largest_force = np.empty(samples or 0)
+        self._series = samples is not None
+        self.max_deformation = 0.0
+        self.max_force = 0.0
         self.max_speed = 0.0
         self.count = 0
         self._last_outside = -1
@@ -89,8 +102,12 @@ class TrialMetrics:
     def observe(self, positions: Array, forces: Array) -> None:
         """Add sample m = ``count`` (shape (n, 3) each)."""
         m = self.count
-        self.deformation[m] = deformation(positions)
-        self.largest_force[m] = largest_norm(forces)
+        spread, force = deformation(positions), largest_norm(forces)
+        self.max_deformation = _running_max(self.max_deformation, spread)
+        self.max_force = _running_max(self.max_force, force)
+        if self._series:
+            self.deformation[m] = spread
+            self.largest_force[m] = force
         if largest_norm(positions - self._target) > self._band:
             self._last_outside = m
         if self._previous is not None:

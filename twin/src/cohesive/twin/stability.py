@@ -33,6 +33,43 @@ def baseline_spectral_radius(gamma: float, lambdas: Array) -> float:
     return float(np.max(np.abs(1.0 - gamma * np.asarray(lambdas))))
 
 
+def _decay(w: Array) -> Array:
+    """−ln|1 − w| [1/step], the decay rate of a root z = 1 − w, exact also for tiny w."""
+    with np.errstate(divide="ignore"):
+        return np.where(w < 0.5, -np.log1p(-np.minimum(w, 0.5)), -np.log(np.abs(1.0 - w)))
+
+
+def baseline_decay_rate(gamma: float, lambdas: Array) -> float:
+    """min_j −ln|1 − γλ_j| [1/step]: the slowest baseline mode's decay; ≤ 0 when unstable."""
+    return float(np.min(_decay(gamma * np.asarray(lambdas, dtype=np.float64))))
+
+
+def dsr_decay_rate(lambdas: Array, alpha: float, beta: float, dt: float) -> float:
+    """min over modes and Eq. 15 roots of −ln|z| [1/step]; ≤ 0 when unstable.
+
+    With z = 1 − w, Eq. 15 reads w² − q w + p = 0, q = βλ(1 + αδt), p = αβδtλ, so the root
+    nearest 1 is w = 2p/(q + √(q² − 4p)): exact even when αδt is far below the double
+    precision of 1 (very long settling times). Complex pairs have |z|² = 1 − βλ.
+    """
+    lam = np.asarray(lambdas, dtype=np.float64)
+    q = beta * lam * (1.0 + alpha * dt)
+    p = alpha * beta * dt * lam
+    disc = q * q - 4.0 * p
+    real = disc >= 0.0
+    root = np.sqrt(np.where(real, disc, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        near = np.where(q + root > 0.0, 2.0 * p / (q + root), 0.0)
+        pair = -0.5 * np.log1p(-np.minimum(beta * lam, 1.0))
+    far = 0.5 * (q + root)
+    rates = np.where(real, np.minimum(_decay(near), _decay(far)), pair)
+    return float(np.min(rates))
+
+
+def settling_time_from_rate(rate: float, dt: float) -> float:
+    """Eq. 8 from a decay rate r = −ln ρ [1/step]: T_s = 4 δt / r [s]; infinite when r ≤ 0."""
+    return 4.0 * dt / rate if rate > 0.0 else math.inf
+
+
 def stale_force_spectral_radius(
     network: Network, alpha: float, beta: float, dt: float, stale_steps: int
 ) -> float:

@@ -4,6 +4,8 @@
 chosen so that the DSR settling time equals T; β is lowered if the DSR's unit-step speed would
 exceed the baseline's. --sensing-delay D designs β for force readings D steps old and reports the
 price in D̄ on the scenario's trajectory. --v-max refuses a design whose trajectory speed exceeds V.
+The scenario's own gains are ignored (this is the tool for choosing new ones); the rest of the
+file is checked as usual.
 
 examples:
   cohesive design scenarios/paper.toml --settling-time 10.25
@@ -15,47 +17,77 @@ from __future__ import annotations
 
 import argparse
 import json
-from typing import Any, TextIO
+import os
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, TextIO
 
 from cohesive.twin.commands.flags import positive, whole
+
+if TYPE_CHECKING:
+    from cohesive.twin.simulate import Progress
+
+PROGRESS_WORK = 2_000_000
+"""Show progress on a terminal when robots × trajectory steps exceeds this."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cohesive design``."""
     parser.add_argument("scenario", metavar="SCENARIO", help="scenario file (TOML)")
     parser.add_argument(
-        "--settling-time", type=positive, required=True, metavar="T", help="target T_s [s]"
+        "--settling-time",
+        type=positive,
+        required=True,
+        metavar="T",
+        help="target 2 %% settling time T_s [s] (required)",
     )
     parser.add_argument(
-        "--v-max", type=positive, metavar="V", help="speed limit on the scenario trajectory [m/s]"
+        "--v-max",
+        type=positive,
+        metavar="V",
+        help="speed limit on the scenario trajectory [m/s] (default: no limit)",
     )
     parser.add_argument(
         "--sensing-delay",
         type=whole,
         default=0,
         metavar="D",
-        help="steps by which force readings lag the positions",
+        help="steps by which force readings lag the positions [steps] (default: 0)",
     )
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument("--plot", metavar="FILE.png", help="draw γ, α and β against T (Fig. 2)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object (default: off)")
+    parser.add_argument(
+        "--plot",
+        metavar="FILE",
+        help="draw γ, α and β against T (Fig. 2) into FILE, a .png, .pdf, .svg or other "
+        "matplotlib image (default: no plot)",
+    )
 
 
 def run(args: argparse.Namespace, out: TextIO) -> int:
     """Run ``cohesive design``; returns the exit code."""
-    from cohesive.agent.trajectory import filtered_step
-    from cohesive.twin.design import DesignError, design
-    from cohesive.twin.law_check import load_network
+    from cohesive.protocols.scenario import load_scenario
+    from cohesive.twin.design import DesignError, TrajectoryRun, design
+    from cohesive.twin.network import Network
 
-    scenario, network = load_network(args.scenario)
-    trajectory = scenario.trajectory
-    source = filtered_step(trajectory.step, trajectory.cutoff, scenario.dt, scenario.steps)
+    if args.plot:
+        _check_plot_path(args.plot)
+    scenario = load_scenario(args.scenario)
+    network = Network.from_scenario(scenario)
+    trajectory, dt = scenario.trajectory, scenario.dt
+    show_progress = sys.stderr.isatty() and network.size * scenario.steps > PROGRESS_WORK
     result = design(
         network,
-        scenario.dt,
+        dt,
         args.settling_time,
         stale_steps=args.sensing_delay,
-        source=source,
+        trajectory=TrajectoryRun(
+            trajectory,
+            f"{args.scenario}: trajectory.duration = {trajectory.duration:g} s at dt = {dt:g} s",
+            _progress_printer if show_progress else lambda label: None,
+        ),
     )
+    if show_progress:
+        print(file=sys.stderr)
     if args.v_max is not None:
         for law, speed in (
             ("baseline", result.trajectory_speed_baseline),
@@ -69,7 +101,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     if args.plot:
         from cohesive.twin.design_plot import plot_gains_against_settling_time
 
-        plot_gains_against_settling_time(network, scenario.dt, args.settling_time, args.plot)
+        plot_gains_against_settling_time(network, dt, args.settling_time, args.plot)
     if args.json:
         json.dump(result.to_json(), out)
         out.write("\n")
@@ -78,6 +110,33 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         if args.plot:
             out.write(f"plot written to {args.plot}\n")
     return 0
+
+
+def _check_plot_path(path: str) -> None:
+    """Refuse, before any work, a --plot file that matplotlib could not write."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    from cohesive.protocols.errors import UserError
+
+    target = Path(path)
+    formats = FigureCanvasBase.get_supported_filetypes()
+    suffix = target.suffix.lower().lstrip(".")
+    if suffix not in formats:
+        allowed = ", ".join(f".{name}" for name in sorted(formats))
+        raise UserError(f"--plot {path}: allowed are files ending in {allowed}")
+    folder = target.parent
+    if not folder.is_dir():
+        raise UserError(f"--plot {path}: the folder {folder} does not exist")
+    if target.is_dir() or not os.access(folder, os.W_OK):
+        raise UserError(f"--plot {path}: cannot write there (a folder, or no write permission)")
+
+
+def _progress_printer(label: str) -> Progress:
+    def show(step: int, steps: int) -> None:
+        text = f"simulating the trajectory, {label}: {100 * step // steps:3d} %"
+        print(f"\r{text:<64}", end="", file=sys.stderr)
+
+    return show
 
 
 def _report(values: dict[str, Any], name: str, robots: int) -> str:

@@ -2,7 +2,9 @@
 
 Prints the maximum deformation D̄ [m], the maximum force f̄ [N], the 2 % settling time of the
 last robot [s] and the largest commanded speed [m/s]. --compare runs both laws side by side with
-the reductions, like the paper's Table I.
+the reductions, like the paper's Table I. The metrics are kept as the run goes, so a long run
+costs time, not memory; a run that would need more than a day of computing (measured on a few
+steps first) is refused before it starts.
 
 examples:
   cohesive sim scenarios/paper.toml --compare
@@ -20,8 +22,10 @@ from cohesive.twin.commands.flags import positive
 from cohesive.twin.table import text_table
 
 if TYPE_CHECKING:
+    from collections.abc import Iterator
+
     from cohesive.protocols.scenario import Law, Scenario
-    from cohesive.twin.simulate import Progress, SimResult
+    from cohesive.twin.simulate import Array, Progress, SimSummary
 
 LAW_NAMES = {"baseline": "baseline (Eq. 1)", "dsr": "cohesive DSR (Eq. 14)"}
 PROGRESS_WORK = 2_000_000
@@ -35,13 +39,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--law", choices=["baseline", "dsr"], help="law to run (default: the scenario's law.kind)"
     )
     parser.add_argument(
-        "--duration", type=positive, metavar="S", help="seconds to simulate (default: the file's)"
+        "--duration",
+        type=positive,
+        metavar="S",
+        help="seconds to simulate [s] (default: the scenario's trajectory.duration); runs "
+        "needing more than a day of computing are refused",
     )
-    parser.add_argument("--compare", action="store_true", help="run both laws, show reductions")
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument("--alpha", type=positive, metavar="A", help="override law.alpha [1/s]")
-    parser.add_argument("--beta", type=positive, metavar="B", help="override law.beta [m/N]")
-    parser.add_argument("--gamma", type=positive, metavar="G", help="override law.gamma [m/N]")
+    parser.add_argument(
+        "--compare", action="store_true", help="run both laws, show reductions (default: off)"
+    )
+    parser.add_argument("--json", action="store_true", help="print one JSON object (default: off)")
+    parser.add_argument(
+        "--alpha", type=positive, metavar="A", help="α [1/s] (default: the scenario's law.alpha)"
+    )
+    parser.add_argument(
+        "--beta", type=positive, metavar="B", help="β [m/N] (default: the scenario's law.beta)"
+    )
+    parser.add_argument(
+        "--gamma", type=positive, metavar="G", help="γ [m/N] (default: the scenario's law.gamma)"
+    )
 
 
 def run(args: argparse.Namespace, out: TextIO) -> int:
@@ -50,9 +66,9 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     import numpy as np
 
     from cohesive.agent.gains import check_law, file_origins
-    from cohesive.agent.trajectory import filtered_step
+    from cohesive.agent.trajectory import filtered_step_stream
     from cohesive.twin.law_check import load_network
-    from cohesive.twin.simulate import simulate
+    from cohesive.twin.simulate import planned_steps, seconds_per_step, simulate_summary
     from cohesive.twin.table import comparison
 
     scenario, network = load_network(args.scenario)
@@ -66,21 +82,31 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     kinds = ["baseline", "dsr"] if args.compare else [args.law or law.kind]
     modes = network.spectrum.modes()
     laws = [check_law(law, modes, scenario.dt, origin, kind) for kind in kinds]
-    duration = args.duration or scenario.trajectory.duration
-    steps = max(1, round(duration / scenario.dt))
-    trajectory = scenario.trajectory
-    source = filtered_step(trajectory.step, trajectory.cutoff, scenario.dt, steps)
+    trajectory, dt = scenario.trajectory, scenario.dt
+    duration = args.duration or trajectory.duration
+    asked = (
+        f"--duration {duration:g} s at dt = {dt:g} s"
+        if args.duration
+        else f"{args.scenario}: trajectory.duration = {duration:g} s at dt = {dt:g} s"
+    )
+
+    def source() -> Iterator[Array]:
+        return filtered_step_stream(trajectory.step, trajectory.cutoff, dt)
+
+    cost = sum(seconds_per_step(network, chosen, dt, source()) for chosen in laws)
+    steps = planned_steps(duration, dt, cost, asked)
     show_progress = sys.stderr.isatty() and network.size * steps > PROGRESS_WORK
     results = []
     for chosen in laws:
         progress = _progress_printer(chosen.kind) if show_progress else None
         results.append(
-            simulate(
+            simulate_summary(
                 network,
                 chosen,
-                scenario.dt,
-                source,
-                target=np.array(trajectory.step),
+                dt,
+                source(),
+                steps,
+                np.array(trajectory.step),
                 progress=progress,
             )
         )
@@ -110,7 +136,7 @@ def _gains(law: Law) -> str:
     return f"alpha = {law.alpha:g} 1/s, beta = {law.beta:g} m/N{delay}"
 
 
-def _report(scenario: Scenario, laws: list[Law], results: list[SimResult], duration: float) -> str:
+def _report(scenario: Scenario, laws: list[Law], results: list[SimSummary], duration: float) -> str:
     first = results[0]
     lines = [
         f"{scenario.name}: {len(scenario.robots)} robots, {len(scenario.springs)} springs, "

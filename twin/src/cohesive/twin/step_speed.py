@@ -1,0 +1,196 @@
+"""The largest speed after a 1 m step of y_d, found without simulating the whole 2T it covers.
+
+Along the step's axis both laws move the robots by V[m] = Y[m+1] − Y[m] [m per step] with
+  baseline (Eq. 4):  V[0] = γB,     V[m+1] = (I − γK) V[m],
+  DSR (Eq. 13):      V[0] = αβδtB,  V[m+1] = (2I − (1 + αδt)βK) V[m] − (I − βK) V[m−1],
+K the pinned Laplacian and B = k̂_d, the leaders' stiffnesses (V[−1] = 0). Both are
+V[m+1] = a(K) V[m] − b(K) V[m−1] (``Recurrence``).
+
+Baseline: when γ max_i K_ii ≤ 1, I − γK is elementwise non-negative with row sums 1 − γk̂_d ≤ 1,
+so ‖V[m+1]‖∞ ≤ ‖V[m]‖∞ (discrete maximum principle): the first step is the fastest.
+
+Otherwise, and always for DSR, the response is stepped from rest and stopped as soon as a bound on
+every later speed is below the fastest step seen (``TailBound``). In K's eigenbasis (K = QΛQᵀ)
+mode j's velocity from step m on is u_j[m+k] = s_j z1_j^k + f_j z2_j^k, the z the roots of
+z² − a_j z + b_j. Modes with real roots and z1_j > 0 carry a slow part; with ρ = max z1_j,
+  Σ_j q_ij s_j z1_j^k = ρ^k Σ_j q_ij s_j − Σ_j q_ij s_j (ρ^k − z1_j^k),
+so robot i is bounded for all k ≥ 0 by
+  |Σ_j q_ij s_j| + Σ_j |q_ij s_j| g_j + Σ_j |q_ij f_j|  (+ |q_ij| (|s_j| + |f_j|) for other modes),
+with g_j = sup_k (ρ^k − z1_j^k). For the DSR the slow roots are all ≈ 1 − αδt, so g_j = O(αδt/βλ_j)
+vanishes for long T and the bound meets the actual speed once the β-dynamics (roots ≈ 1 − βλ,
+independent of T) have died out: the work depends on the network, hardly on T. A double root
+(z1 = z2, measure zero) gives no bound, and the run goes on to the end.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from cohesive.protocols.errors import UserError
+from cohesive.twin.network import DENSE_SPECTRUM_MAX_ROBOTS, Network
+
+Array = npt.NDArray[np.float64]
+Progress = Callable[[int, int], None]
+"""Called as progress(step, steps) while stepping."""
+
+CHECK_GROWTH = 1.1
+"""A bound costs O(n²); checking at steps growing by 10 % costs O(n² log m) in all and runs at
+most 10 % past the first step where the bound holds."""
+
+STOP_MARGIN = 1e-9
+"""The bound must be below the peak by this fraction: far above the rounding of the eigenbasis
+(about n·1e-16), so the result equals the full run's to that precision."""
+
+STEP_CHECK_LIMIT_S = 20.0
+"""The most computing time [s] one unit-step check may take; longer ones are refused."""
+
+ESTIMATE_TIME_CONSTANTS = 16.0
+"""The stop is expected within this many time constants 1/r of the slowest decaying part other
+than the slow root (measured: 4 to 12 on the paper's network and a 1000-robot chain); used only
+to refuse, before the work, a check that would take too long."""
+
+CALIBRATION_STEPS = 256
+"""Steps timed before the expected work is judged."""
+
+
+@dataclass(frozen=True)
+class Recurrence:
+    """V[m+1] = (2 − q(K)) V[m] − (1 − q(K) + p(K)) V[m−1] from V[−1] = 0, V[0] = ``first`` · B.
+
+    p(λ) = p1 λ and q(λ) = q0 + q1 λ (λ [N/m]) make each mode's roots z = 1 − w with
+    w² − q w + p = 0, so the root nearest 1 is computed without cancellation.
+    """
+
+    first: float
+    p1: float
+    q0: float
+    q1: float
+
+
+def baseline_recurrence(gamma: float) -> Recurrence:
+    """Eq. 4's velocities for γ [m/N]: roots z = 1 − γλ and 0."""
+    return Recurrence(gamma, gamma, 1.0, gamma)
+
+
+def dsr_recurrence(alpha: float, beta: float, dt: float) -> Recurrence:
+    """Eq. 13's velocities (N = 1) for α [1/s], β [m/N], δt [s]: the Eq. 15 roots."""
+    return Recurrence(alpha * beta * dt, alpha * beta * dt, 0.0, (1.0 + alpha * dt) * beta)
+
+
+class TailBound:
+    """Bounds on every later speed of each robot from the state (V[m], V[m−1]) [m/step]."""
+
+    def __init__(self, network: Network, law: Recurrence) -> None:
+        lam, self._basis = np.linalg.eigh(network.pinned_laplacian.toarray())
+        p, q = law.p1 * lam, law.q0 + law.q1 * lam
+        self._a, self._b = 2.0 - q, 1.0 - q + p
+        disc = q * q - 4.0 * p
+        real = disc >= 0.0
+        root = np.sqrt(np.abs(disc))
+        far = np.where(real, 0.5 * (q + root), 0.5 * (q + 1j * root))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            near = np.where(real, np.where(q + root > 0.0, 2.0 * p / (q + root), 0.0), far.conj())
+        self._z1, self._z2 = 1.0 - near, 1.0 - far
+        self._double = near == far
+        self._slow = real & (near.real < 1.0) & ~self._double
+        self._gap = np.zeros(lam.size)
+        rate = np.zeros(lam.size)
+        with np.errstate(divide="ignore"):
+            rate[self._slow] = -np.log1p(-near.real[self._slow])
+            others = np.maximum(np.abs(self._z1), np.abs(self._z2))
+            fast = np.concatenate([np.abs(self._z2[self._slow]), others[~self._slow]])
+            self.fast_rate = float(-np.log(fast.max())) if fast.size else math.inf
+            """Decay [1/step] of the slowest part other than the slow roots."""
+        if np.any(self._slow):
+            slowest = float(rate[self._slow].min())
+            self._gap[self._slow] = _largest_gap(slowest, rate[self._slow])
+
+    def __call__(self, velocity: Array, previous: Array) -> float:
+        """max_i sup_{k≥0} |V_i[m+k]| [m/step] (inf when a mode has a double root)."""
+        if np.any(self._double):
+            return math.inf
+        u = self._basis.T @ velocity
+        u_next = self._a * u - self._b * (self._basis.T @ previous)
+        spread = self._z1 - self._z2
+        s, f = (u_next - self._z2 * u) / spread, (self._z1 * u - u_next) / spread
+        q = self._basis[:, self._slow]
+        absolute = np.abs(self._basis[:, ~self._slow])
+        bound = (
+            np.abs(q @ s[self._slow].real)
+            + np.abs(q) @ (np.abs(s[self._slow]) * self._gap[self._slow] + np.abs(f[self._slow]))
+            + absolute @ (np.abs(s[~self._slow]) + np.abs(f[~self._slow]))
+        )
+        return float(bound.max())
+
+
+def _largest_gap(mu_rho: float, mu_z: Array) -> Array:
+    """sup over k ≥ 0 of ρ^k − z^k for ρ = e^−μ_ρ ≥ z = e^−μ_z, reached at
+    k* = ln(μ_z/μ_ρ)/(μ_z − μ_ρ); decay rates μ [1/step] in, so roots near 1 stay exact."""
+    excess = mu_z - mu_rho
+    apart = excess > 0.0
+    safe = np.where(apart, excess, 1.0)
+    k = np.where(apart, np.log(np.where(apart, mu_z / mu_rho, 1.0)) / safe, 0.0)
+    return np.where(apart, np.exp(-mu_rho * k) * -np.expm1(-excess * k), 0.0)
+
+
+def baseline_peak_speed(network: Network, gamma: float, dt: float, steps: int, what: str) -> float:
+    """``peak_speed`` of the baseline; γ max k̂_d / δt [m/s] when the maximum principle holds."""
+    if gamma * float(network.pinned_laplacian.diagonal().max()) <= 1.0:
+        return gamma * float(network.leader_stiffness.max()) / dt
+    return peak_speed(network, baseline_recurrence(gamma), dt, steps, what=what)
+
+
+def peak_speed(
+    network: Network,
+    law: Recurrence,
+    dt: float,
+    steps: int,
+    *,
+    what: str,
+    progress: Progress | None = None,
+) -> float:
+    """max over m < ``steps`` of max_i |V_i[m]| / δt [m/s] for a 1 m step of y_d.
+
+    Stops early once ``TailBound`` proves no later step is faster. Refuses (UserError naming
+    ``what``) a check expected to take longer than ``STEP_CHECK_LIMIT_S``.
+    """
+    pinned = network.pinned_laplacian
+    bound = TailBound(network, law) if network.size <= DENSE_SPECTRUM_MAX_ROBOTS else None
+    expected = steps
+    if bound is not None:
+        expected = max(1, min(steps, math.ceil(ESTIMATE_TIME_CONSTANTS / bound.fast_rate)))
+    previous, velocity = np.zeros(network.size), law.first * network.leader_stiffness
+    k_previous = np.zeros(network.size)
+    peak, check, start = 0.0, 1, time.perf_counter()
+    report_every = max(1, expected // 100)
+    for m in range(steps):
+        peak = max(peak, float(np.max(np.abs(velocity))))
+        if m == CALIBRATION_STEPS:
+            _refuse_if_too_long(what, expected, (time.perf_counter() - start) / m)
+        if bound is not None and m + 1 >= check:
+            check = max(m + 2, math.ceil(CHECK_GROWTH * (m + 1)))
+            if bound(velocity, previous) <= peak * (1.0 - STOP_MARGIN):
+                break
+        if progress is not None and m % report_every == 0:
+            progress(min(m, expected), expected)
+        k_velocity = pinned @ velocity
+        following = (2.0 - law.q0) * velocity - law.q1 * k_velocity - (1.0 - law.q0) * previous
+        previous, velocity = velocity, following - (law.p1 - law.q1) * k_previous
+        k_previous = k_velocity
+    return peak / dt
+
+
+def _refuse_if_too_long(what: str, expected: int, per_step: float) -> None:
+    estimate = expected * per_step
+    if estimate > STEP_CHECK_LIMIT_S:
+        raise UserError(
+            f"{what} needs about {expected:.3g} steps of this network's unit-step response "
+            f"(its slowest reinforcement mode decays too slowly), about {estimate:.3g} s of "
+            f"computing; allowed: at most {STEP_CHECK_LIMIT_S:g} s"
+        )
