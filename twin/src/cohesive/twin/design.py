@@ -13,7 +13,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -27,7 +27,8 @@ from cohesive.protocols.errors import UserError
 from cohesive.protocols.scenario import Law, LawKind, Trajectory
 from cohesive.twin.network import Network, Spectrum
 from cohesive.twin.simulate import (
-    Progress,
+    PROGRESS_AFTER_S,
+    ProgressFactory,
     SimSummary,
     planned_steps,
     seconds_per_step,
@@ -164,7 +165,11 @@ def dsr_alpha_for(settling: float, beta: float, spectrum: Spectrum, dt: float) -
 
 
 def unit_step_speeds(
-    network: Network, gains: Gains, dt: float, settling: float
+    network: Network,
+    gains: Gains,
+    dt: float,
+    settling: float,
+    progress: ProgressFactory | None = None,
 ) -> tuple[float, float]:
     """Largest speed [m/s] of (baseline, DSR) over 2T after a 1 m step of y_d along x.
 
@@ -172,9 +177,10 @@ def unit_step_speeds(
     """
     steps = math.ceil(2.0 * settling / dt)
     what = f"--settling-time: the unit-step speed check at T = {settling:g} s"
+    dsr = dsr_recurrence(gains.alpha, gains.beta, dt)
     return (
-        baseline_peak_speed(network, gains.gamma, dt, steps, what),
-        peak_speed(network, dsr_recurrence(gains.alpha, gains.beta, dt), dt, steps, what=what),
+        baseline_peak_speed(network, gains.gamma, dt, steps, what=what, progress=progress),
+        peak_speed(network, dsr, dt, steps, what=what, label="DSR", progress=progress),
     )
 
 
@@ -223,11 +229,15 @@ def delay_tolerant_beta(
 
 def select_gains(network: Network, dt: float, settling: float, stale_steps: int = 0) -> Gains:
     """γ, α and β for settling time ``settling`` [s] and force readings ``stale_steps`` old."""
-    return _select(network, dt, settling, stale_steps)[0]
+    return _select(network, dt, settling, stale_steps, None)[0]
 
 
 def _select(
-    network: Network, dt: float, settling: float, stale_steps: int
+    network: Network,
+    dt: float,
+    settling: float,
+    stale_steps: int,
+    progress: ProgressFactory | None,
 ) -> tuple[Gains, tuple[float, float]]:
     """The gains and their (baseline, DSR) unit-step speeds [m/s]."""
     if settling > 4.0 * dt / SLOWEST_DECAY_PER_STEP:
@@ -243,7 +253,7 @@ def _select(
         beta = delay_tolerant_beta(network, settling, dt, stale_steps, beta)
     for _ in range(SPEED_REDUCTIONS):
         gains = Gains(gamma, dsr_alpha_for(settling, beta, spectrum, dt), beta)
-        baseline_speed, dsr_speed = unit_step_speeds(network, gains, dt, settling)
+        baseline_speed, dsr_speed = unit_step_speeds(network, gains, dt, settling, progress)
         if dsr_speed <= baseline_speed:
             return gains, (baseline_speed, dsr_speed)
         beta *= SPEED_REDUCTION
@@ -351,9 +361,13 @@ def design(
     *,
     stale_steps: int = 0,
     trajectory: TrajectoryRun | None = None,
+    progress: ProgressFactory | None = None,
 ) -> Design:
-    """Select gains and analyse them; ``trajectory`` adds the speeds and D̄ on a trajectory."""
-    gains, (speed_b, speed_d) = _select(network, dt, settling, stale_steps)
+    """Select gains and analyse them; ``trajectory`` adds the speeds and D̄ on a trajectory.
+
+    Steps expected to take more than a few seconds report to ``progress``.
+    """
+    gains, (speed_b, speed_d) = _select(network, dt, settling, stale_steps, progress)
     margin = delay_margin_steps(network, gains.alpha, gains.beta, dt)
     trajectory_b = trajectory_d = deformation_nominal = deformation_delayed = None
     if trajectory is not None:
@@ -361,7 +375,7 @@ def design(
         runs = [(gains.law("baseline"), 0), (gains.law("dsr"), stale_steps)]
         if stale_steps:
             runs.append((nominal.law("dsr"), 0))
-        found = trajectory.run(network, dt, runs)
+        found = trajectory.run(network, dt, runs, progress)
         trajectory_b, trajectory_d = found[0].max_speed_m_s, found[1].max_speed_m_s
         deformation_delayed = found[1].max_deformation_m
         deformation_nominal = found[-1].max_deformation_m
@@ -393,12 +407,17 @@ class TrajectoryRun:
     duration: str
     """Where the run's length comes from, for a refusal (e.g. "paper.toml: trajectory.duration
     = 120 s at dt = 0.03 s")."""
-    progress: Callable[[str], Progress | None] = lambda label: None
-    """A progress callback per run, given the run's label."""
 
-    def run(self, network: Network, dt: float, runs: list[tuple[Law, int]]) -> list[SimSummary]:
+    def run(
+        self,
+        network: Network,
+        dt: float,
+        runs: list[tuple[Law, int]],
+        progress: ProgressFactory | None = None,
+    ) -> list[SimSummary]:
         """Simulate each (law, stale force steps), refused when all would need more than
-        ``SIMULATION_LIMIT_S`` of computing."""
+        ``SIMULATION_LIMIT_S`` of computing; reports to ``progress`` when they need more than
+        ``PROGRESS_AFTER_S``."""
         t = self.trajectory
 
         def source() -> Iterator[Array]:
@@ -407,6 +426,8 @@ class TrajectoryRun:
         cost = sum(seconds_per_step(network, law, dt, source()) for law, _ in runs)
         steps = planned_steps(t.duration, dt, cost, self.duration)
         target = np.asarray(t.step, dtype=np.float64)
+        if steps * cost <= PROGRESS_AFTER_S:
+            progress = None
         return [
             simulate_summary(
                 network,
@@ -416,7 +437,7 @@ class TrajectoryRun:
                 steps,
                 target,
                 stale_steps=stale,
-                progress=self.progress(_label(law, stale)),
+                progress=None if progress is None else progress(_label(law, stale)),
             )
             for law, stale in runs
         ]

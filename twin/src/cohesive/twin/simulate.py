@@ -28,6 +28,11 @@ from cohesive.twin.network import Network
 Array = npt.NDArray[np.float64]
 Progress = Callable[[int, int], None]
 """Called as progress(step, steps) from the simulating thread."""
+ProgressFactory = Callable[[str], Progress]
+"""Makes the progress callback of one run from its label (e.g. a line on a terminal)."""
+
+PROGRESS_AFTER_S = 2.0
+"""Runs expected to take longer than this [s] of computing report their progress."""
 
 
 SIMULATION_LIMIT_S = 86_400.0

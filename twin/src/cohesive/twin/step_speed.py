@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,10 +33,9 @@ import numpy.typing as npt
 
 from cohesive.protocols.errors import UserError
 from cohesive.twin.network import DENSE_SPECTRUM_MAX_ROBOTS, Network
+from cohesive.twin.simulate import PROGRESS_AFTER_S, Progress, ProgressFactory
 
 Array = npt.NDArray[np.float64]
-Progress = Callable[[int, int], None]
-"""Called as progress(step, steps) while stepping."""
 
 CHECK_GROWTH = 1.1
 """A bound costs O(n²); checking at steps growing by 10 % costs O(n² log m) in all and runs at
@@ -55,8 +53,8 @@ ESTIMATE_TIME_CONSTANTS = 16.0
 than the slow root (measured: 4 to 12 on the paper's network and a 1000-robot chain); used only
 to refuse, before the work, a check that would take too long."""
 
-CALIBRATION_STEPS = 256
-"""Steps timed before the expected work is judged."""
+CALIBRATION_STEPS = 64
+"""Steps timed before the expected work is judged; the early stop is tried only after them."""
 
 
 @dataclass(frozen=True)
@@ -83,33 +81,57 @@ def dsr_recurrence(alpha: float, beta: float, dt: float) -> Recurrence:
     return Recurrence(alpha * beta * dt, alpha * beta * dt, 0.0, (1.0 + alpha * dt) * beta)
 
 
-class TailBound:
-    """Bounds on every later speed of each robot from the state (V[m], V[m−1]) [m/step]."""
+@dataclass(frozen=True)
+class Roots:
+    """Per mode λ [N/m]: the recurrence's roots z1 (nearest 1), z2 and which modes are slow."""
 
-    def __init__(self, network: Network, law: Recurrence) -> None:
-        lam, self._basis = np.linalg.eigh(network.pinned_laplacian.toarray())
+    a: Array
+    b: Array
+    z1: npt.NDArray[np.complex128]
+    z2: npt.NDArray[np.complex128]
+    slow: npt.NDArray[np.bool_]
+    """Real roots with 0 < z1 < 1 and z1 ≠ z2."""
+    slow_rate: Array
+    """−ln z1 [1/step] of slow modes (0 elsewhere), exact for z1 near 1."""
+
+    @classmethod
+    def of(cls, law: Recurrence, lam: Array) -> Roots:
+        """The roots of z² − a z + b per eigenvalue, from w² − q w + p = 0, z = 1 − w."""
         p, q = law.p1 * lam, law.q0 + law.q1 * lam
-        self._a, self._b = 2.0 - q, 1.0 - q + p
         disc = q * q - 4.0 * p
         real = disc >= 0.0
         root = np.sqrt(np.abs(disc))
         far = np.where(real, 0.5 * (q + root), 0.5 * (q + 1j * root))
         with np.errstate(divide="ignore", invalid="ignore"):
             near = np.where(real, np.where(q + root > 0.0, 2.0 * p / (q + root), 0.0), far.conj())
-        self._z1, self._z2 = 1.0 - near, 1.0 - far
-        self._double = near == far
-        self._slow = real & (near.real < 1.0) & ~self._double
-        self._gap = np.zeros(lam.size)
+        slow = real & (near.real < 1.0) & (near != far)
         rate = np.zeros(lam.size)
-        with np.errstate(divide="ignore"):
-            rate[self._slow] = -np.log1p(-near.real[self._slow])
-            others = np.maximum(np.abs(self._z1), np.abs(self._z2))
-            fast = np.concatenate([np.abs(self._z2[self._slow]), others[~self._slow]])
-            self.fast_rate = float(-np.log(fast.max())) if fast.size else math.inf
-            """Decay [1/step] of the slowest part other than the slow roots."""
+        rate[slow] = -np.log1p(-near.real[slow])
+        z1, z2 = (1.0 - near).astype(np.complex128), (1.0 - far).astype(np.complex128)
+        return cls(2.0 - q, 1.0 - q + p, z1, z2, slow, rate)
+
+    @property
+    def fast_rate(self) -> float:
+        """Decay [1/step] of the slowest part other than the slow roots."""
+        others = np.maximum(np.abs(self.z1), np.abs(self.z2))
+        fast = np.concatenate([np.abs(self.z2[self.slow]), others[~self.slow]])
+        largest = float(fast.max()) if fast.size else 0.0
+        return -math.log(largest) if largest > 0.0 else math.inf
+
+
+class TailBound:
+    """Bounds on every later speed of each robot from the state (V[m], V[m−1]) [m/step]."""
+
+    def __init__(self, network: Network, law: Recurrence) -> None:
+        lam, self._basis = np.linalg.eigh(network.pinned_laplacian.toarray())
+        roots = Roots.of(law, lam)
+        self._a, self._b, self._z1, self._z2 = roots.a, roots.b, roots.z1, roots.z2
+        self._double = roots.z1 == roots.z2
+        self._slow = roots.slow
+        self._gap = np.zeros(lam.size)
         if np.any(self._slow):
-            slowest = float(rate[self._slow].min())
-            self._gap[self._slow] = _largest_gap(slowest, rate[self._slow])
+            rate = roots.slow_rate[self._slow]
+            self._gap[self._slow] = _largest_gap(float(rate.min()), rate)
 
     def __call__(self, velocity: Array, previous: Array) -> float:
         """max_i sup_{k≥0} |V_i[m+k]| [m/step] (inf when a mode has a double root)."""
@@ -139,11 +161,20 @@ def _largest_gap(mu_rho: float, mu_z: Array) -> Array:
     return np.where(apart, np.exp(-mu_rho * k) * -np.expm1(-excess * k), 0.0)
 
 
-def baseline_peak_speed(network: Network, gamma: float, dt: float, steps: int, what: str) -> float:
+def baseline_peak_speed(
+    network: Network,
+    gamma: float,
+    dt: float,
+    steps: int,
+    *,
+    what: str,
+    progress: ProgressFactory | None = None,
+) -> float:
     """``peak_speed`` of the baseline; γ max k̂_d / δt [m/s] when the maximum principle holds."""
     if gamma * float(network.pinned_laplacian.diagonal().max()) <= 1.0:
         return gamma * float(network.leader_stiffness.max()) / dt
-    return peak_speed(network, baseline_recurrence(gamma), dt, steps, what=what)
+    law = baseline_recurrence(gamma)
+    return peak_speed(network, law, dt, steps, what=what, label="baseline", progress=progress)
 
 
 def peak_speed(
@@ -153,32 +184,42 @@ def peak_speed(
     steps: int,
     *,
     what: str,
-    progress: Progress | None = None,
+    label: str,
+    progress: ProgressFactory | None = None,
 ) -> float:
     """max over m < ``steps`` of max_i |V_i[m]| / δt [m/s] for a 1 m step of y_d.
 
-    Stops early once ``TailBound`` proves no later step is faster. Refuses (UserError naming
-    ``what``) a check expected to take longer than ``STEP_CHECK_LIMIT_S``.
+    Stops early once ``TailBound`` proves no later step is faster; the bound is built and
+    checked from step ``CALIBRATION_STEPS`` on, after the first steps were timed and the whole
+    check judged affordable, else refused (UserError naming ``what``). A check expected to
+    take longer than ``PROGRESS_AFTER_S`` reports to ``progress`` under ``label``.
     """
     pinned = network.pinned_laplacian
-    bound = TailBound(network, law) if network.size <= DENSE_SPECTRUM_MAX_ROBOTS else None
+    dense = network.size <= DENSE_SPECTRUM_MAX_ROBOTS
     expected = steps
-    if bound is not None:
-        expected = max(1, min(steps, math.ceil(ESTIMATE_TIME_CONSTANTS / bound.fast_rate)))
+    if dense:
+        fast_rate = Roots.of(law, network.spectrum.modes()).fast_rate
+        expected = max(1, min(steps, math.ceil(ESTIMATE_TIME_CONSTANTS / fast_rate)))
     previous, velocity = np.zeros(network.size), law.first * network.leader_stiffness
     k_previous = np.zeros(network.size)
-    peak, check, start = 0.0, 1, time.perf_counter()
+    peak, check, start = 0.0, CALIBRATION_STEPS, time.perf_counter()
+    bound: TailBound | None = None
+    report: Progress | None = None
     report_every = max(1, expected // 100)
     for m in range(steps):
         peak = max(peak, float(np.max(np.abs(velocity))))
         if m == CALIBRATION_STEPS:
-            _refuse_if_too_long(what, expected, (time.perf_counter() - start) / m)
-        if bound is not None and m + 1 >= check:
-            check = max(m + 2, math.ceil(CHECK_GROWTH * (m + 1)))
+            per_step = (time.perf_counter() - start) / m
+            _refuse_if_too_long(what, expected, per_step)
+            if progress is not None and expected * per_step > PROGRESS_AFTER_S:
+                report = progress(f"unit-step response, {label}")
+            bound = TailBound(network, law) if dense else None
+        if bound is not None and m >= check:
+            check = max(m + 1, math.ceil(CHECK_GROWTH * m))
             if bound(velocity, previous) <= peak * (1.0 - STOP_MARGIN):
                 break
-        if progress is not None and m % report_every == 0:
-            progress(min(m, expected), expected)
+        if report is not None and m % report_every == 0:
+            report(min(m, expected), expected)
         k_velocity = pinned @ velocity
         following = (2.0 - law.q0) * velocity - law.q1 * k_velocity - (1.0 - law.q0) * previous
         previous, velocity = velocity, following - (law.p1 - law.q1) * k_previous

@@ -27,9 +27,6 @@ from cohesive.twin.commands.flags import positive, whole
 if TYPE_CHECKING:
     from cohesive.twin.simulate import Progress
 
-PROGRESS_WORK = 2_000_000
-"""Show progress on a terminal when robots × trajectory steps exceeds this."""
-
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cohesive design``."""
@@ -74,20 +71,23 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     scenario = load_scenario(args.scenario)
     network = Network.from_scenario(scenario)
     trajectory, dt = scenario.trajectory, scenario.dt
-    show_progress = sys.stderr.isatty() and network.size * scenario.steps > PROGRESS_WORK
-    result = design(
-        network,
-        dt,
-        args.settling_time,
-        stale_steps=args.sensing_delay,
-        trajectory=TrajectoryRun(
-            trajectory,
-            f"{args.scenario}: trajectory.duration = {trajectory.duration:g} s at dt = {dt:g} s",
-            _progress_printer if show_progress else lambda label: None,
-        ),
-    )
-    if show_progress:
-        print(file=sys.stderr)
+    progress = _ProgressLine() if sys.stderr.isatty() else None
+    try:
+        result = design(
+            network,
+            dt,
+            args.settling_time,
+            stale_steps=args.sensing_delay,
+            trajectory=TrajectoryRun(
+                trajectory,
+                f"{args.scenario}: trajectory.duration = {trajectory.duration:g} s at "
+                f"dt = {dt:g} s",
+            ),
+            progress=progress,
+        )
+    finally:
+        if progress is not None:
+            progress.finish()
     if args.v_max is not None:
         for law, speed in (
             ("baseline", result.trajectory_speed_baseline),
@@ -127,16 +127,29 @@ def _check_plot_path(path: str) -> None:
     folder = target.parent
     if not folder.is_dir():
         raise UserError(f"--plot {path}: the folder {folder} does not exist")
-    if target.is_dir() or not os.access(folder, os.W_OK):
+    writable = os.access(target if target.exists() else folder, os.W_OK)
+    if target.is_dir() or not writable:
         raise UserError(f"--plot {path}: cannot write there (a folder, or no write permission)")
 
 
-def _progress_printer(label: str) -> Progress:
-    def show(step: int, steps: int) -> None:
-        text = f"simulating the trajectory, {label}: {100 * step // steps:3d} %"
-        print(f"\r{text:<64}", end="", file=sys.stderr)
+class _ProgressLine:
+    """One line on stderr, rewritten in place, for the runs that take a while."""
 
-    return show
+    def __init__(self) -> None:
+        self.used = False
+
+    def __call__(self, label: str) -> Progress:
+        def show(step: int, steps: int) -> None:
+            self.used = True
+            text = f"simulating {label}: {100 * step // steps:3d} %"
+            print(f"\r{text:<64}", end="", file=sys.stderr)
+
+        return show
+
+    def finish(self) -> None:
+        """End the line if anything was shown."""
+        if self.used:
+            print(file=sys.stderr)
 
 
 def _report(values: dict[str, Any], name: str, robots: int) -> str:

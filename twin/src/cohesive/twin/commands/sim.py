@@ -28,8 +28,6 @@ if TYPE_CHECKING:
     from cohesive.twin.simulate import Array, Progress, SimSummary
 
 LAW_NAMES = {"baseline": "baseline (Eq. 1)", "dsr": "cohesive DSR (Eq. 14)"}
-PROGRESS_WORK = 2_000_000
-"""Show progress on a terminal when robots × steps exceeds this."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -68,7 +66,12 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     from cohesive.agent.gains import check_law, file_origins
     from cohesive.agent.trajectory import filtered_step_stream
     from cohesive.twin.law_check import load_network
-    from cohesive.twin.simulate import planned_steps, seconds_per_step, simulate_summary
+    from cohesive.twin.simulate import (
+        PROGRESS_AFTER_S,
+        planned_steps,
+        seconds_per_step,
+        simulate_summary,
+    )
     from cohesive.twin.table import comparison
 
     scenario, network = load_network(args.scenario)
@@ -95,7 +98,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
 
     cost = sum(seconds_per_step(network, chosen, dt, source()) for chosen in laws)
     steps = planned_steps(duration, dt, cost, asked)
-    show_progress = sys.stderr.isatty() and network.size * steps > PROGRESS_WORK
+    show_progress = sys.stderr.isatty() and steps * cost > PROGRESS_AFTER_S
     results = []
     for chosen in laws:
         progress = _progress_printer(chosen.kind) if show_progress else None
