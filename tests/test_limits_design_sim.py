@@ -157,7 +157,7 @@ def test_refusals_name_what_to_change(cohesive: Callable[..., Outcome], tmp_path
     field = cohesive("sim", edited).err
     assert f"{edited}: trajectory.duration = 120 s at dt = 1e-09 s is 1.2e+11 steps" in field
     slow = cohesive("design", str(PAPER), "--settling-time", "1e300").err
-    assert "allowed: T ≤ 1.08e+15 s at dt = 0.03 s" in slow
+    assert "allowed: T ≤ 1.2e+13 s at dt = 0.03 s" in slow
 
 
 class _Counted:
@@ -295,7 +295,7 @@ def _decimal_settling_time(lambdas: np.ndarray, alpha: float, beta: float, dt: f
     return float(-4 * d / radius.ln())
 
 
-@pytest.mark.parametrize("settling", [10.25, 1e6, 1e12, 1e15])
+@pytest.mark.parametrize("settling", [10.25, 1e6, 1e12, 1.2e13])
 def test_designed_settling_times_are_exact_for_long_targets(settling: float) -> None:
     network = Network.from_scenario(load_scenario(PAPER))
     gains = select_gains(network, 0.03, settling)
@@ -331,7 +331,7 @@ def test_every_flag_states_its_default_once(command: Any) -> None:
         if action.option_strings and action.dest != "help":
             text = action.help or ""
             assert text.count("(default:") + text.count("(required)") == 1, action.dest
-            if action.metavar not in (None, "SCENARIO") and action.dest != "law":
+            if action.metavar not in (None, "FILE") and action.dest != "law":
                 assert "[" in text, f"{action.dest}: no unit"
 
 

@@ -54,8 +54,10 @@ SEARCH_RTOL = 1e-12
 BETA_SEARCH_XTOL = 1e-3
 """Tolerance, relative to the ceiling, of the search for some β that tolerates the delay."""
 
-SLOWEST_DECAY_PER_STEP = 2.0**-53
-"""1 − ρ = 4δt/T below this makes ρ = 1 in double precision: positions would never settle."""
+SLOWEST_DECAY_PER_STEP = 1e-14
+"""Smallest decay per step 1 − ρ = 4δt/T accepted: a hundred times the rounding of one step in
+double precision (~1e-16), below which the simulated response no longer decays as designed
+(T ≤ 1.2e13 s, about 380 000 years, at δt = 0.03 s)."""
 
 SPEED_REDUCTION = 0.9
 SPEED_REDUCTIONS = 60
@@ -242,9 +244,9 @@ def _select(
     """The gains and their (baseline, DSR) unit-step speeds [m/s]."""
     if settling > 4.0 * dt / SLOWEST_DECAY_PER_STEP:
         raise DesignError(
-            f"--settling-time: {settling:g} s is so slow that the decay per step, exp(−4δt/T), "
-            f"is 1 in double precision; allowed: T ≤ {4.0 * dt / SLOWEST_DECAY_PER_STEP:.3g} s "
-            f"at dt = {dt:g} s"
+            f"--settling-time: {settling:g} s is so slow that the decay per step, 4δt/T, is "
+            f"lost to rounding in double precision; allowed: T ≤ "
+            f"{4.0 * dt / SLOWEST_DECAY_PER_STEP:.3g} s at dt = {dt:g} s"
         )
     spectrum = network.spectrum
     gamma = baseline_gamma_for(settling, spectrum, dt)

@@ -41,12 +41,18 @@ CHECK_GROWTH = 1.1
 """A bound costs O(n²); checking at steps growing by 10 % costs O(n² log m) in all and runs at
 most 10 % past the first step where the bound holds."""
 
-STOP_MARGIN = 1e-9
-"""The bound must be below the peak by this fraction: far above the rounding of the eigenbasis
-(about n·1e-16), so the result equals the full run's to that precision."""
+STOP_MARGIN = 1e-12
+"""The bound must be below the peak by this fraction: above the rounding of the eigenbasis (about
+n·1e-16 for the n ≤ 1000 robots it is built for), so the result equals the full run's to that
+precision. The slow part falls by this fraction within 1e-12/(αδt) steps, 1e4 at the longest T
+that double precision resolves (αδt ≈ 1e-16)."""
 
 STEP_CHECK_LIMIT_S = 20.0
-"""The most computing time [s] one unit-step check may take; longer ones are refused."""
+"""The most computing time [s] one unit-step check may take; longer ones are refused, when the
+estimate exceeds it before the work, or when the clock does during it."""
+
+CLOCK_EVERY = 4096
+"""Steps between two looks at the clock."""
 
 ESTIMATE_TIME_CONSTANTS = 16.0
 """The stop is expected within this many time constants 1/r of the slowest decaying part other
@@ -210,7 +216,7 @@ def peak_speed(
         peak = max(peak, float(np.max(np.abs(velocity))))
         if m == CALIBRATION_STEPS:
             per_step = (time.perf_counter() - start) / m
-            _refuse_if_too_long(what, expected, per_step)
+            _refuse_if_too_long(what, expected, expected * per_step)
             if progress is not None and expected * per_step > PROGRESS_AFTER_S:
                 report = progress(f"unit-step response, {label}")
             bound = TailBound(network, law) if dense else None
@@ -220,6 +226,8 @@ def peak_speed(
                 break
         if report is not None and m % report_every == 0:
             report(min(m, expected), expected)
+        if m % CLOCK_EVERY == CLOCK_EVERY - 1:
+            _refuse_if_too_long(what, m, time.perf_counter() - start, ran=True)
         k_velocity = pinned @ velocity
         following = (2.0 - law.q0) * velocity - law.q1 * k_velocity - (1.0 - law.q0) * previous
         previous, velocity = velocity, following - (law.p1 - law.q1) * k_previous
@@ -227,11 +235,12 @@ def peak_speed(
     return peak / dt
 
 
-def _refuse_if_too_long(what: str, expected: int, per_step: float) -> None:
-    estimate = expected * per_step
-    if estimate > STEP_CHECK_LIMIT_S:
+def _refuse_if_too_long(what: str, steps: int, seconds: float, ran: bool = False) -> None:
+    """UserError when ``steps`` steps take ``seconds`` [s], more than STEP_CHECK_LIMIT_S."""
+    if seconds > STEP_CHECK_LIMIT_S:
+        done = "did not end after" if ran else "needs about"
         raise UserError(
-            f"{what} needs about {expected:.3g} steps of this network's unit-step response "
-            f"(its slowest reinforcement mode decays too slowly), about {estimate:.3g} s of "
+            f"{what} {done} {steps:.3g} steps of this network's unit-step response (its "
+            f"slowest reinforcement mode decays too slowly), about {seconds:.3g} s of "
             f"computing; allowed: at most {STEP_CHECK_LIMIT_S:g} s"
         )
