@@ -80,11 +80,6 @@ CRASH_INPUTS: dict[str, tuple[list[str], tuple[str, str] | None, int]] = {
         0,
     ),
     "design T = 1e300 on the paper": (["design", "{paper}", "--settling-time", "1e300"], None, 2),
-    "design T = 1e5 on the 1000-robot chain": (
-        ["design", "{chain}", "--settling-time", "1e5"],
-        None,
-        2,
-    ),
     "design T = 5.2e5 on the 1000-robot chain": (
         ["design", "{chain}", "--settling-time", "5.2e5"],
         None,
@@ -149,7 +144,9 @@ def test_crash_inputs_succeed_or_are_refused_in_one_line(
         assert result.json()["settling_time_dsr"] == pytest.approx(1e6, rel=1e-9)
 
 
-def test_refusals_name_what_to_change(cohesive: Callable[..., Outcome], tmp_path: Path) -> None:
+def test_refusals_name_what_to_change(
+    cohesive: Callable[..., Outcome], tmp_path: Path, chain_file: Path
+) -> None:
     flag = cohesive("sim", str(PAPER), "--duration", "1e9").err
     assert "--duration 1e+09 s at dt = 0.03 s is 3.33e+10 steps" in flag
     assert "allowed: at most one day" in flag
@@ -158,6 +155,13 @@ def test_refusals_name_what_to_change(cohesive: Callable[..., Outcome], tmp_path
     assert f"{edited}: trajectory.duration = 120 s at dt = 1e-09 s is 1.2e+11 steps" in field
     slow = cohesive("design", str(PAPER), "--settling-time", "1e300").err
     assert "allowed: T ≤ 1.2e+13 s at dt = 0.03 s" in slow
+    # The chain's fastest DSR settling with Remark 2's β: the slowest mode's roots meet at
+    # √(1 − βλ_min), λ_j = 5 (2 − 2 cos((2j − 1)π/2001)), so T = −8δt / ln(1 − βλ_min).
+    lam_min, lam_max = 5 * (2 - 2 * np.cos(np.array([1, 1999]) * np.pi / 2001))
+    beta = 2 / (lam_min + lam_max)
+    fastest = -8 * 0.03 / math.log1p(-beta * lam_min)
+    chain_refusal = cohesive("design", str(chain_file), "--settling-time", "1e5").err
+    assert f"allowed: T ≥ {fastest:.4g} s" in chain_refusal
 
 
 class _Counted:

@@ -44,8 +44,8 @@ most 10 % past the first step where the bound holds."""
 STOP_MARGIN = 1e-12
 """The bound must be below the peak by this fraction: above the rounding of the eigenbasis (about
 n·1e-16 for the n ≤ 1000 robots it is built for), so the result equals the full run's to that
-precision. The slow part falls by this fraction within 1e-12/(αδt) steps, 1e4 at the longest T
-that double precision resolves (αδt ≈ 1e-16)."""
+precision. The slow part falls by this fraction within 1e-12/(4δt/T) steps: 100 at the longest
+T that ``cohesive design`` accepts (4δt/T = 1e-14)."""
 
 STEP_CHECK_LIMIT_S = 20.0
 """The most computing time [s] one unit-step check may take; longer ones are refused, when the
@@ -53,11 +53,6 @@ estimate exceeds it before the work, or when the clock does during it."""
 
 CLOCK_EVERY = 4096
 """Steps between two looks at the clock."""
-
-ESTIMATE_TIME_CONSTANTS = 16.0
-"""The stop is expected within this many time constants 1/r of the slowest decaying part other
-than the slow root (measured: 4 to 12 on the paper's network and a 1000-robot chain); used only
-to refuse, before the work, a check that would take too long."""
 
 CALIBRATION_STEPS = 64
 """Steps timed before the expected work is judged; the early stop is tried only after them."""
@@ -204,8 +199,7 @@ def peak_speed(
     dense = network.size <= DENSE_SPECTRUM_MAX_ROBOTS
     expected = steps
     if dense:
-        fast_rate = Roots.of(law, network.spectrum.modes()).fast_rate
-        expected = max(1, min(steps, math.ceil(ESTIMATE_TIME_CONSTANTS / fast_rate)))
+        expected = _expected_steps(Roots.of(law, network.spectrum.modes()).fast_rate, steps)
     previous, velocity = np.zeros(network.size), law.first * network.leader_stiffness
     k_previous = np.zeros(network.size)
     peak, check, start = 0.0, CALIBRATION_STEPS, time.perf_counter()
@@ -233,6 +227,18 @@ def peak_speed(
         previous, velocity = velocity, following - (law.p1 - law.q1) * k_previous
         k_previous = k_velocity
     return peak / dt
+
+
+def _expected_steps(fast_rate: float, steps: int) -> int:
+    """Steps until the early stop, estimated to judge the work before it is done.
+
+    The bound meets the speed once the fast parts have fallen below the margin and below the slow
+    part's fall over the run: (ln(1/STOP_MARGIN) + ln(steps)) time constants 1/r of the fast
+    parts. An overestimate: the paper's network stops after 71 of 641 estimated steps at
+    T = 10.25 s and 556 of 907 at T = 1.2e13 s.
+    """
+    constants = math.log(1.0 / STOP_MARGIN) + math.log(steps)
+    return max(1, min(steps, math.ceil(constants / fast_rate)))
 
 
 def _refuse_if_too_long(what: str, steps: int, seconds: float, ran: bool = False) -> None:
