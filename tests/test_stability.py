@@ -111,3 +111,48 @@ def test_stale_force_verdicts_match_simulation(paper: Network) -> None:
     assert stable.deformation[-1] < 1e-6
     fresh = simulate(paper, Law(alpha=0.39, beta=0.1092), DT, source)
     assert fresh.settling_time_s is not None
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    net=networks(),
+    alpha=st.floats(1e-9, 50.0),
+    beta_ratio=st.floats(0.01, 0.999),
+    dt=st.floats(1e-3, 0.5),
+)
+def test_dsr_decay_rate_is_minus_log_of_the_numeric_root_radius(
+    net: RandomNetwork, alpha: float, beta_ratio: float, dt: float
+) -> None:
+    from cohesive.twin.stability import dsr_decay_rate
+
+    k_mat, _, _ = dense_matrices(net.n, net.springs, net.leaders)
+    lambdas = np.linalg.eigvalsh(k_mat)
+    beta = beta_ratio * lemma1_beta_max(float(lambdas[-1]), alpha, DT)
+    radius = _eq15_root_radius(lambdas, alpha, beta, DT)
+    # np.roots resolves 1 − ρ only to ~1e-16, so compare where that is a small error.
+    assume(1.0 - radius > 1e-8)
+    assert dsr_decay_rate(lambdas, alpha, beta, DT) == pytest.approx(-np.log(radius), rel=1e-6)
+
+
+@settings(max_examples=20, deadline=None)
+@given(net=networks(), beta_ratio=st.floats(0.05, 0.999))
+def test_the_decay_rate_over_alpha_is_unimodal_and_its_peak_is_found(
+    net: RandomNetwork, beta_ratio: float
+) -> None:
+    """The design's assumption, checked with numeric roots on a dense grid of α: the spectral
+    radius falls, then rises (so the decay rate rises, then falls); the bounded search finds
+    its bottom."""
+    from cohesive.twin.design import fastest_alpha
+    from cohesive.twin.network import Spectrum
+
+    k_mat, _, _ = dense_matrices(net.n, net.springs, net.leaders)
+    lambdas = np.linalg.eigvalsh(k_mat)
+    beta = beta_ratio * 4 / (2 * lambdas[-1])
+    alphas = np.linspace(0, (4 / (beta * lambdas[-1]) - 2) / DT, 801)[1:-1]
+    radii = np.array([_eq15_root_radius(lambdas, a, beta, DT) for a in alphas])
+    bottom = int(np.argmin(radii))
+    assert np.all(np.diff(radii[: bottom + 1]) <= 1e-12)
+    assert np.all(np.diff(radii[bottom:]) >= -1e-12)
+    spectrum = Spectrum(float(lambdas[0]), float(lambdas[-1]), lambdas)
+    found = fastest_alpha(beta, spectrum, DT)
+    assert _eq15_root_radius(lambdas, found, beta, DT) <= radii[bottom] + 1e-9

@@ -111,7 +111,7 @@ def dsr_settling_time(modes: Array, alpha: float, beta: float, dt: float) -> flo
     return settling_time_from_rate(dsr_decay_rate(modes, alpha, beta, dt), dt)
 
 
-def _fastest_alpha(beta: float, spectrum: Spectrum, dt: float) -> float:
+def fastest_alpha(beta: float, spectrum: Spectrum, dt: float) -> float:
     """α [1/s] of the fastest DSR settling for this β, within Lemma 1's range.
 
     For fixed β the slowest decay rate r(α) = −ln ρ is quasi-concave on Lemma 1's range
@@ -140,7 +140,7 @@ def _fastest_alpha(beta: float, spectrum: Spectrum, dt: float) -> float:
 def dsr_alpha_for(settling: float, beta: float, spectrum: Spectrum, dt: float) -> float:
     """α [1/s] whose DSR settling time equals ``settling`` [s] for this β (Lemma 1 respected).
 
-    Below the fastest α (``_fastest_alpha``) the settling time falls monotonically with α, so
+    Below the fastest α (``fastest_alpha``) the settling time falls monotonically with α, so
     brentq between it and a slower α. That slower α: every mode's root nearest 1 is at least
     1 − 2αδt (w ≤ 2p/q in ``dsr_decay_rate``), so T(α) ≥ 2(1 − 2αδt)/α, which exceeds T at
     α = 1/T whenever T > 4δt; halving covers the rest, and ends by α = 0 at the latest, where
@@ -152,7 +152,7 @@ def dsr_alpha_for(settling: float, beta: float, spectrum: Spectrum, dt: float) -
     def surplus(alpha: float) -> float:
         return dsr_decay_rate(modes, alpha, beta, dt) - needed
 
-    fastest = _fastest_alpha(beta, spectrum, dt)
+    fastest = fastest_alpha(beta, spectrum, dt)
     if surplus(fastest) < 0.0:
         raise DesignError(
             f"--settling-time: {settling:g} s is faster than the DSR law can settle with "
@@ -209,7 +209,7 @@ def delay_tolerant_beta(
         try:
             alpha = dsr_alpha_for(settling, beta, spectrum, dt)
         except DesignError:
-            best = _fastest_alpha(beta, spectrum, dt)
+            best = fastest_alpha(beta, spectrum, dt)
             return 4.0 * dt / settling - dsr_decay_rate(spectrum.modes(), best, beta, dt)
         return stale_force_spectral_radius(network, alpha, beta, dt, stale_steps) - slowest
 
