@@ -68,6 +68,13 @@ def largest_norm(vectors: Array) -> float:
     return float(np.sqrt(np.max(np.einsum("ij,ij->i", values, values))))
 
 
+def _running_max(current: float, value: float) -> float:
+    """max(current, value), where NaN (a diverged run) wins and stays, as in ndarray.max."""
+    if math.isnan(current) or math.isnan(value):
+        return math.nan
+    return max(current, value)
+
+
 SETTLING_BAND = 0.02
 """Settled means within 2 % of the step's size of the final position, and staying there."""
 
@@ -86,15 +93,19 @@ class TrialMetrics:
 
     The speed is the largest ‖Y_k[m] − Y_k[m − s]‖ over the time between the two samples, with
     s = ``speed_span``: 1 gives the simulator's |Y[m+1] − Y[m]|/δt, and real-time trials use
-    ``REALTIME_SPEED_SPAN``.
+    ``REALTIME_SPEED_SPAN``. ``samples`` = None keeps only the running maxima (O(1) memory for
+    any run length).
     """
 
-    def __init__(self, target: Array, dt: float, samples: int, speed_span: int = 1) -> None:
+    def __init__(self, target: Array, dt: float, samples: int | None, speed_span: int = 1) -> None:
         self.dt = dt
         self._target = np.asarray(target, dtype=np.float64)
         self._band = SETTLING_BAND * float(np.linalg.norm(self._target))
-        self.deformation = np.empty(samples)
-        self.largest_force = np.empty(samples)
+        self.deformation = np.empty(samples or 0)
+        self.largest_force = np.empty(samples or 0)
+        self._series = samples is not None
+        self.max_deformation = 0.0
+        self.max_force = 0.0
         self.max_speed = 0.0
         self.count = 0
         self._last_outside = -1
@@ -105,8 +116,12 @@ class TrialMetrics:
         """Add sample m = ``count`` (shape (n, 3) each). ``time`` [s] is when it was taken (real
         time: the twin's clock); without it samples are δt apart."""
         m = self.count
-        self.deformation[m] = deformation(positions)
-        self.largest_force[m] = largest_norm(forces)
+        spread, force = deformation(positions), largest_norm(forces)
+        self.max_deformation = _running_max(self.max_deformation, spread)
+        self.max_force = _running_max(self.max_force, force)
+        if self._series:
+            self.deformation[m] = spread
+            self.largest_force[m] = force
         if largest_norm(positions - self._target) > self._band:
             self._last_outside = m
         if len(self._previous) == self._span:
