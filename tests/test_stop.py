@@ -22,18 +22,9 @@ from cohesive.twin.commands.up import EXIT_STOPPED
 from tests.conftest import PAPER
 from tests.runtime import free_endpoint
 from tests.test_agent_loop import ScriptedForce, _loop
+from tests.test_operator import _run
 
 TIMEOUT = 60.0
-
-
-def _cohesive(*argv: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "cohesive.cli", *argv],
-        capture_output=True,
-        text=True,
-        check=False,
-        timeout=TIMEOUT,
-    )
 
 
 def _wait_for_step(session: zenoh.Session, fleet: str, step: int) -> None:
@@ -76,7 +67,7 @@ def test_stop_mid_trial_is_reported_as_a_stop_with_the_metrics_so_far() -> None:
     try:
         with _session_when_listening(endpoint, fleet) as session:
             _wait_for_step(session, fleet, 50)
-        stop = _cohesive("stop", *net)
+        stop = _run("stop", *net)
         assert stop.returncode == 0, stop.stdout + stop.stderr
         assert stop.stdout.count("accepted") == 5, stop.stdout
         out, err = up.communicate(timeout=TIMEOUT)

@@ -170,19 +170,7 @@ def add_network_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"Zenoh endpoint to connect to; repeatable (default: {DEFAULT_ENDPOINT}, none for "
         "a command that hosts the router)",
     )
-    group.add_argument(
-        "--listen",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help=f"Zenoh endpoint to listen on; repeatable (default: none, {DEFAULT_ENDPOINT} for a "
-        "command that hosts the router)",
-    )
-    group.add_argument(
-        "--zenoh-config",
-        metavar="FILE",
-        help="standard Zenoh JSON5 config (default: none, loopback without scouting)",
-    )
+    _add_listen_and_config(group, f"none, {DEFAULT_ENDPOINT} for a command that hosts the router")
     group.add_argument(
         "--fleet", default=DEFAULT_FLEET, help=f"trial name in every key (default: {DEFAULT_FLEET})"
     )
@@ -191,13 +179,16 @@ def add_network_arguments(parser: argparse.ArgumentParser) -> None:
 def add_router_arguments(parser: argparse.ArgumentParser) -> None:
     """--listen and --zenoh-config, what a router takes: it connects nowhere and serves every
     fleet."""
-    group = parser.add_argument_group("network")
+    _add_listen_and_config(parser.add_argument_group("network"), DEFAULT_ENDPOINT)
+
+
+def _add_listen_and_config(group: argparse._ArgumentGroup, listen_default: str) -> None:
     group.add_argument(
         "--listen",
         action="append",
         default=[],
         metavar="ENDPOINT",
-        help=f"Zenoh endpoint to listen on; repeatable (default: {DEFAULT_ENDPOINT})",
+        help=f"Zenoh endpoint to listen on; repeatable (default: {listen_default})",
     )
     group.add_argument(
         "--zenoh-config",
