@@ -57,6 +57,11 @@ BROKEN = {
         "springs",
         "robots r3, r4 are connected to no leader",
     ),
+    "one robot connected to no leader": (
+        _edit('[[springs]]\nbetween = ["r3", "r4"]\nstiffness = 5.0\n', ""),
+        "springs",
+        "robot r4 is connected to no leader",
+    ),
     "infinite number": (_edit("cutoff = 0.1", "cutoff = inf"), "trajectory.cutoff", "finite"),
     "nan in a vector": (
         _edit("home = [0.6, 0.0, 0.0]", "home = [0.6, nan, 0.0]"),

@@ -248,8 +248,9 @@ def _check_graph(scenario: Scenario, source: str) -> None:
         raise ScenarioError(
             source,
             "springs",
-            f"robots {', '.join(unreached)} are connected to no leader, so the pinned Laplacian "
-            "is singular; join them by springs to a leader or give one a leader_stiffness",
+            f"{'robot' if len(unreached) == 1 else 'robots'} {', '.join(unreached)} "
+            f"{'is' if len(unreached) == 1 else 'are'} connected to no leader, so the pinned "
+            "Laplacian is singular; join each by springs to a leader or give it a leader_stiffness",
         )
 
 
