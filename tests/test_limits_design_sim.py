@@ -110,7 +110,10 @@ CRASH_INPUTS: dict[str, tuple[list[str], tuple[str, str] | None, int]] = {
         None,
         2,
     ),
+    "view --replay of an 8-byte MCAP prefix": (["view", "--replay", "{prefix}"], None, 2),
 }
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+"""The 8 bytes that open every MCAP file: what `head -c 8 good.mcap` leaves."""
 
 
 @pytest.mark.parametrize("case", list(CRASH_INPUTS))
@@ -124,6 +127,7 @@ def test_crash_inputs_succeed_or_are_refused_in_one_line(
     exist, so the plot check must have come first."""
     argv, edit, code = CRASH_INPUTS[case]
     (tmp_path / "folder.png").mkdir()
+    (tmp_path / "prefix.mcap").write_bytes(MCAP_MAGIC)
     edited = _paper_with(*edit, tmp_path) if edit else ""
     places = {
         "paper": str(PAPER),
@@ -131,6 +135,7 @@ def test_crash_inputs_succeed_or_are_refused_in_one_line(
         "tmp": str(tmp_path),
         "edited": edited,
         "missing": str(tmp_path / "missing.toml"),
+        "prefix": str(tmp_path / "prefix.mcap"),
     }
     result = cohesive(*(part.format(**places) for part in argv))
     assert result.code == code, result.err
