@@ -33,13 +33,14 @@ import zenoh
 from websockets.sync.client import ClientConnection, connect
 
 from cohesive.protocols import keys
-from cohesive.protocols.messages import Command, RobotState, Snapshot, decode
+from cohesive.protocols.messages import RobotState, Snapshot, decode
 from cohesive.protocols.scenario import load_scenario
 from cohesive.protocols.session import NetworkOptions, open_session
 from cohesive.twin.launcher import Launcher, Plan
 from tests.conftest import Outcome
 from tests.foxglove_tools import FoxgloveJs, install
 from tests.runtime import free_endpoint
+from tests.spying import Spy
 
 PAPER = "scenarios/paper.toml"
 FLEET = "bridged"
@@ -193,58 +194,29 @@ class FoxgloveClient:
         self._thread.join(TIMEOUT)
 
 
-class Spy:
-    """A client session that sees everything others do on the fleet's keys."""
+class SnapshotSpy(Spy):
+    """A spy that also keeps D of every snapshot and each robot's last state step."""
 
     def __init__(self, endpoint: str) -> None:
-        self.session = open_session(NetworkOptions(connect=(endpoint,)), "client")
-        self.lock = threading.Lock()
-        self.samples: Counter[str] = Counter()
         self.deformation: dict[int, float] = {}
         """Step → D [m] of every snapshot seen."""
         self.last_snapshot: Snapshot | None = None
         self.last_state: dict[str, int] = {}
         """Robot → step of its last state seen."""
-        self.queries: list[tuple[str, str]] = []
-        self.tokens: set[str] = set()
-        everything = keys.whole_fleet(FLEET)
-        self._entities = [
-            self.session.declare_subscriber(everything, self._on_sample),
-            self.session.declare_queryable(everything, self._on_query),
-            self.session.liveliness().declare_subscriber(everything, self._on_token, history=True),
-        ]
+        super().__init__(endpoint, FLEET)
 
-    def _on_sample(self, sample: zenoh.Sample) -> None:
-        key, payload = str(sample.key_expr), sample.payload.to_bytes()
-        with self.lock:
-            self.samples[key] += 1
-            if key == keys.twin(FLEET, "snapshot"):
-                snapshot = decode(payload, Snapshot)
-                self.deformation[snapshot.step] = snapshot.deformation
-                self.last_snapshot = snapshot
-            elif key.endswith("/state"):
-                state = decode(payload, RobotState)
-                self.last_state[state.robot] = state.step
-
-    def _on_query(self, query: zenoh.Query) -> None:
-        payload = query.payload.to_bytes() if query.payload is not None else b""
-        kind = decode(payload, Command).kind if payload else "(no payload)"
-        with self.lock:
-            self.queries.append((str(query.key_expr), kind))
-        query.drop()  # answered with nothing: the query ends here
-
-    def _on_token(self, sample: zenoh.Sample) -> None:
-        with self.lock:
-            self.tokens.add(str(sample.key_expr))
+    def seen(self, key: str, payload: bytes) -> None:
+        if key == keys.twin(FLEET, "snapshot"):
+            snapshot = decode(payload, Snapshot)
+            self.deformation[snapshot.step] = snapshot.deformation
+            self.last_snapshot = snapshot
+        elif key.endswith("/state"):
+            state = decode(payload, RobotState)
+            self.last_state[state.robot] = state.step
 
     def snapshots_seen(self) -> int:
         with self.lock:
             return len(self.deformation)
-
-    def close(self) -> None:
-        for entity in self._entities:
-            entity.undeclare()
-        self.session.close()  # type: ignore[no-untyped-call]
 
 
 class BridgedLauncher(Launcher):
@@ -257,7 +229,7 @@ class BridgedLauncher(Launcher):
         self._stack = stack
         self.bridge: BridgeProcess | None = None
         self.client: FoxgloveClient | None = None
-        self.spy: Spy | None = None
+        self.spy: SnapshotSpy | None = None
         self.queryables_before = self.tokens_before = -1
 
     def _open(self) -> zenoh.Session:
@@ -281,7 +253,7 @@ class BridgedLauncher(Launcher):
         querier.undeclare()  # type: ignore[no-untyped-call]
         tokens = session.liveliness().get(keys.whole_fleet(FLEET), timeout=1.0)
         self.tokens_before = sum(1 for reply in tokens if reply.ok is not None)
-        self.spy = Spy(self.endpoint)
+        self.spy = SnapshotSpy(self.endpoint)
         self._stack.callback(self.spy.close)
         return session
 

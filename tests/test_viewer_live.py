@@ -15,7 +15,6 @@ import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator
@@ -25,59 +24,18 @@ import pytest
 import zenoh
 
 from cohesive.protocols import keys
-from cohesive.protocols.messages import Command, Snapshot, decode, encode
+from cohesive.protocols.messages import Snapshot, encode
 from cohesive.protocols.scenario import load_scenario
-from cohesive.protocols.session import NetworkOptions, open_session
+from cohesive.protocols.session import NetworkOptions
 from cohesive.twin.launcher import Launcher, Plan
 from cohesive.viewer.recording import Recording
 from tests.conftest import Outcome
 from tests.runtime import free_endpoint
+from tests.spying import Spy
 from tests.viewing import TIMEOUT, ViewerProcess
 
 PAPER = "scenarios/paper.toml"
 FLEET = "watched"
-
-
-class Spy:
-    """A client session that sees everything others do on a fleet's keys."""
-
-    def __init__(self, endpoint: str) -> None:
-        self.session = open_session(NetworkOptions(connect=(endpoint,)), "client")
-        self.lock = threading.Lock()
-        self.samples: Counter[str] = Counter()
-        self.queries: list[tuple[str, str]] = []
-        self.tokens: set[str] = set()
-        everything = keys.whole_fleet(FLEET)
-        self._entities = [
-            self.session.declare_subscriber(everything, self._on_sample),
-            self.session.declare_queryable(everything, self._on_query),
-            self.session.liveliness().declare_subscriber(everything, self._on_token, history=True),
-        ]
-
-    def _on_sample(self, sample: zenoh.Sample) -> None:
-        with self.lock:
-            self.samples[str(sample.key_expr)] += 1
-
-    def count(self, key: str) -> int:
-        """Samples seen on ``key`` so far."""
-        with self.lock:
-            return self.samples[key]
-
-    def _on_query(self, query: zenoh.Query) -> None:
-        payload = query.payload.to_bytes() if query.payload is not None else b""
-        kind = decode(payload, Command).kind if payload else "(no payload)"
-        with self.lock:
-            self.queries.append((str(query.key_expr), kind))
-        query.drop()  # answered with nothing: the query ends here
-
-    def _on_token(self, sample: zenoh.Sample) -> None:
-        with self.lock:
-            self.tokens.add(str(sample.key_expr))
-
-    def close(self) -> None:
-        for entity in self._entities:
-            entity.undeclare()
-        self.session.close()  # type: ignore[no-untyped-call]
 
 
 class WatchedLauncher(Launcher):
@@ -101,7 +59,7 @@ class WatchedLauncher(Launcher):
             assert time.monotonic() < deadline, "the viewer never subscribed"
             time.sleep(0.02)  # polling interval, bounded by TIMEOUT
         probe.undeclare()  # type: ignore[no-untyped-call]
-        self.spy = Spy(self.endpoint)
+        self.spy = Spy(self.endpoint, FLEET)
         self._stack.callback(self.spy.close)
         return session
 
