@@ -142,8 +142,15 @@ BROKEN = {
 }
 
 
-@pytest.mark.parametrize("case", sorted(BROKEN))
-@pytest.mark.parametrize("command", ["sim", "design"])
+GAINS_ONLY = {"unstable gamma", "unstable beta"}
+"""Files broken only in their gains: `design` ignores those (it chooses new ones)."""
+
+
+@pytest.mark.parametrize(
+    ("command", "case"),
+    [("sim", case) for case in sorted(BROKEN)]
+    + [("design", case) for case in sorted(BROKEN) if case not in GAINS_ONLY],
+)
 def test_broken_scenario_is_one_line_exit_2(
     case: str,
     command: str,
