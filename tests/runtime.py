@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import socket
+import subprocess
 
 from cohesive.protocols.scenario import load_scenario
 from cohesive.protocols.session import NetworkOptions
@@ -10,11 +11,23 @@ from cohesive.twin.launcher import Launcher, Plan
 from cohesive.twin.metrics import TrialMetrics
 
 
-def free_endpoint() -> str:
-    """A tcp/127.0.0.1 endpoint on a port nothing listens on now."""
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on now."""
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{probe.getsockname()[1]}"
+        port: int = probe.getsockname()[1]
+        return port
+
+
+def free_endpoint() -> str:
+    """A tcp/127.0.0.1 endpoint on a port nothing listens on now."""
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
+def leftovers(port: int) -> list[str]:
+    """Command lines of cohesive processes still running with ``--port port``."""
+    found = subprocess.run(["pgrep", "-af", f"--port {port}"], capture_output=True, text=True)
+    return [line for line in found.stdout.splitlines() if "cohesive.cli" in line]
 
 
 def launch(

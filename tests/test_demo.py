@@ -4,31 +4,19 @@ and the recorder, ends with Table I from the two recordings, and leaves no proce
 
 from __future__ import annotations
 
-import socket
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from tests.runtime import free_endpoint
+from tests.runtime import free_endpoint, free_port, leftovers
 
 pytestmark = pytest.mark.slow
 
 
-def _free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
-
-
-def _leftovers(port: int) -> list[str]:
-    found = subprocess.run(["pgrep", "-af", f"--port {port}"], capture_output=True, text=True)
-    return [line for line in found.stdout.splitlines() if "cohesive.cli" in line]
-
-
 def test_demo_runs_both_laws_watched_and_recorded(tmp_path: Path) -> None:
-    port = _free_port()
+    port = free_port()
     out = tmp_path / "demo"
     done = subprocess.run(
         [sys.executable, "-m", "cohesive.cli", "demo", "--duration", "4", "--port", str(port),
@@ -50,11 +38,11 @@ def test_demo_runs_both_laws_watched_and_recorded(tmp_path: Path) -> None:
     assert (out / "baseline.mcap").stat().st_size > 0
     assert (out / "dsr.mcap").stat().st_size > 0
     assert (out / "report" / "deformation.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert _leftovers(port) == []
+    assert leftovers(port) == []
 
 
 def test_up_announces_its_viewer() -> None:
-    port = _free_port()
+    port = free_port()
     done = subprocess.run(
         [sys.executable, "-m", "cohesive.cli", "up", "scenarios/paper.toml", "--clock",
          "lockstep", "--duration", "1", "--view", str(port), "--view-exit", "--json",
@@ -63,4 +51,4 @@ def test_up_announces_its_viewer() -> None:
     )  # fmt: skip
     assert done.returncode == 0, done.stderr
     assert f"viewer: http://127.0.0.1:{port}" in done.stderr
-    assert _leftovers(port) == []
+    assert leftovers(port) == []

@@ -60,14 +60,6 @@ def foxglove_js(tmp_path_factory: pytest.TempPathFactory) -> FoxgloveJs:
     return install(tmp_path_factory.getbasetemp())
 
 
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on now."""
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port: int = probe.getsockname()[1]
-        return port
-
-
 class BridgeProcess:
     """``cohesive foxglove ARGS…`` as a child process; stderr read line by line on a thread."""
 

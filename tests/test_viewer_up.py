@@ -17,22 +17,11 @@ from collections.abc import Callable
 import pytest
 
 from tests.conftest import Outcome
-from tests.runtime import free_endpoint
+from tests.runtime import free_endpoint, free_port, leftovers
 
 PAPER = "scenarios/paper.toml"
 TIMEOUT = 120.0
 """Seconds any one wait may take before the test fails."""
-
-
-def _free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
-
-
-def _leftovers(port: int) -> list[str]:
-    found = subprocess.run(["pgrep", "-af", f"--port {port}"], capture_output=True, text=True)
-    return [line for line in found.stdout.splitlines() if "cohesive.cli" in line]
 
 
 def _up(*flags: str) -> list[str]:
@@ -44,7 +33,7 @@ def _up(*flags: str) -> list[str]:
 
 @pytest.mark.slow
 def test_up_keeps_the_viewer_open_after_the_trial_until_ctrl_c() -> None:
-    port = _free_port()
+    port = free_port()
     up = subprocess.Popen(
         _up("--view", str(port), "--json"),
         stdin=subprocess.DEVNULL,
@@ -82,7 +71,7 @@ def test_up_keeps_the_viewer_open_after_the_trial_until_ctrl_c() -> None:
     assert said[0] == f"viewer: http://127.0.0.1:{port}"
     assert up.stdout is not None
     assert json.loads(up.stdout.read())["steps"] == 33  # round(1 s / 0.03 s)
-    assert _leftovers(port) == []
+    assert leftovers(port) == []
 
 
 def test_a_view_port_that_is_taken_is_one_line_with_exit_2() -> None:
@@ -98,7 +87,7 @@ def test_a_view_port_that_is_taken_is_one_line_with_exit_2() -> None:
         f"cohesive up: error: --view: {port} is in use on 127.0.0.1; choose another, or 0 for "
         "any free port"
     ]
-    assert _leftovers(port) == []
+    assert leftovers(port) == []
 
 
 def test_view_exit_needs_view(cohesive: Callable[..., Outcome]) -> None:
