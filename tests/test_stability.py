@@ -155,4 +155,6 @@ def test_the_decay_rate_over_alpha_is_unimodal_and_its_peak_is_found(
     assert np.all(np.diff(radii[bottom:]) >= -1e-12)
     spectrum = Spectrum(float(lambdas[0]), float(lambdas[-1]), lambdas)
     found = fastest_alpha(beta, spectrum, DT)
-    assert _eq15_root_radius(lambdas, found, beta, DT) <= radii[bottom] + 1e-9
+    # At a deadbeat bottom (βλ = 1) the radius is V-shaped in α, and the bounded search stops
+    # within its tolerance of the corner: 1e-6 of radius is far below any settling-time effect.
+    assert _eq15_root_radius(lambdas, found, beta, DT) <= radii[bottom] + 1e-6
