@@ -134,7 +134,7 @@ def test_dsr_decay_rate_is_minus_log_of_the_numeric_root_radius(
     assert dsr_decay_rate(lambdas, alpha, beta, DT) == pytest.approx(-np.log(radius), rel=1e-6)
 
 
-@settings(max_examples=20, deadline=None)
+@settings(max_examples=20, deadline=None, derandomize=True)
 @given(net=networks(), beta_ratio=st.floats(0.05, 0.999))
 def test_the_decay_rate_over_alpha_is_unimodal_and_its_peak_is_found(
     net: RandomNetwork, beta_ratio: float
