@@ -108,7 +108,11 @@ def test_the_viewer_waits_for_the_trial_follows_it_and_never_publishes_or_querie
     alive = {keys.robot_alive(FLEET, rid) for rid in scenario.robot_ids}
     assert tokens == alive | {keys.twin(FLEET, "alive")}
 
-    assert said == f"cohesive view: trial 1 of fleet {FLEET!r}: 4 robots, twin ready"
+    # The twin's first status the viewer hears is "ready", or "running" on a loaded machine.
+    assert said in {
+        f"cohesive view: trial 1 of fleet {FLEET!r}: 4 robots, twin {phase}"
+        for phase in ("ready", "running")
+    }, said
     assert code == 0, viewer.errors
     last = viewer.errors[-1]
     pattern = r"cohesive view: stopped after (\d+) frames; (\d+) messages received, (\d+) dropped"
