@@ -24,6 +24,7 @@ from typing import Any, Literal, TypeVar
 import numpy as np
 import zenoh
 
+from cohesive.agent.scheduling import rt_priority_argv
 from cohesive.agent.validation import STOPPED
 from cohesive.protocols import keys
 from cohesive.protocols.errors import UserError
@@ -128,6 +129,9 @@ class Plan:
     """An MCAP file to record the whole trial into."""
     view: Viewing | None = None
     """Watch the trial live in the browser; None: no viewer."""
+    rt_priority: int | None = None
+    """SCHED_FIFO priority of the agents, the twin and the emulator; None: the normal
+    scheduler."""
 
     @property
     def hardware(self) -> list[str]:
@@ -219,7 +223,7 @@ def hold_open(viewer: Child, url: str, announce: Callable[[str], None]) -> None:
 def _command_argv(command: str, plan: Plan, endpoint: str, fleet: str) -> list[str]:
     argv = [sys.executable, "-m", "cohesive.cli", command, plan.scenario_path]
     argv += ["--clock", plan.clock, "--law", plan.law, "--connect", endpoint, "--fleet", fleet]
-    return [*argv, "--opening-goal"]
+    return [*argv, "--opening-goal", *rt_priority_argv(plan.rt_priority)]
 
 
 class Launcher:
@@ -499,6 +503,7 @@ class Launcher:
         argv += ["--robots", ",".join(plan.emulate), "--links", str(links)]
         argv += [] if plan.seed is None else ["--seed", str(plan.seed)]
         argv += [] if plan.rig is None else ["--rig", plan.rig]
+        argv += rt_priority_argv(plan.rt_priority)
         self.progress(f"starting the emulator for {', '.join(plan.emulate)}")
         self._start_until("emulator", argv, logs, EMULATOR_READY)
         return {robot_id: str(links / robot_id) for robot_id in plan.emulate}

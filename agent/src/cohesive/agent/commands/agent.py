@@ -20,6 +20,7 @@ import argparse
 import sys
 from typing import TextIO
 
+from cohesive.agent.scheduling import add_rt_priority_argument
 from cohesive.protocols.session import add_network_arguments
 
 SENSE_TIMEOUT = 0.5
@@ -55,6 +56,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="serial: add the twin's emulated force from springs to virtual robots",
     )
     add_trial_arguments(parser)
+    add_rt_priority_argument(parser)
     add_network_arguments(parser)
 
 
@@ -91,6 +93,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     from cohesive.agent.gains import check_law, file_origins, pinned_eigenvalues
     from cohesive.agent.loop import AgentLoop
     from cohesive.agent.process import stop_on_signals
+    from cohesive.agent.scheduling import apply_rt_priority
     from cohesive.agent.sensing import QueriedForce
     from cohesive.agent.serial_driver import LinkConfig, SerialDriver
     from cohesive.agent.transport import ZenohTransport
@@ -115,6 +118,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     law = check_law(scenario.law, lambdas, scenario.dt, file_origins(args.scenario), args.law)
     options = network_options(args)
     lockstep = args.clock == "lockstep"
+    apply_rt_priority(args.rt_priority)
     with open_session(options, "client") as session:
         clock = FakeClock() if lockstep else MonotonicClock()
         held = HeldForce() if lockstep else None

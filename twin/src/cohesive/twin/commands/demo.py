@@ -24,6 +24,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
 
+from cohesive.agent.scheduling import add_rt_priority_argument
 from cohesive.protocols.session import NetworkOptions, add_network_arguments
 from cohesive.twin.commands.flags import positive
 
@@ -59,6 +60,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--out", metavar="DIR", help="recordings and figures (default: cohesive-demo-<time>)"
     )
+    add_rt_priority_argument(parser)
     add_network_arguments(parser)
 
 
@@ -101,6 +103,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             law=kind,
             duration=args.duration,
             record=str(recordings[kind]),
+            rt_priority=args.rt_priority,
         )
 
     with interrupt_on_sigterm(), tempfile.TemporaryDirectory(prefix="cohesive-demo-") as logs:

@@ -20,6 +20,7 @@ import tempfile
 from pathlib import Path
 from typing import TextIO
 
+from cohesive.agent.scheduling import add_rt_priority_argument
 from cohesive.twin.commands.flags import folder_to_fill
 
 
@@ -45,6 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="folder for the ports' stable links; it or its parent must exist "
         "(default: a new temporary folder)",
     )
+    add_rt_priority_argument(parser)
 
 
 def run(args: argparse.Namespace, out: TextIO) -> int:
@@ -52,6 +54,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     import threading
 
     from cohesive.agent.process import stop_on_signals
+    from cohesive.agent.scheduling import apply_rt_priority
     from cohesive.protocols.hardware import load_rig
     from cohesive.protocols.scenario import load_scenario
     from cohesive.twin.commands.twin import parse_ids
@@ -61,6 +64,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     robots = parse_ids(args.robots, scenario.robot_ids, "--robots")
     pairs = {frozenset(spring.between) for spring in scenario.springs}
     rig = load_rig(args.rig, pairs) if args.rig else None
+    apply_rt_priority(args.rt_priority)
     with tempfile.TemporaryDirectory(prefix="cohesive-ports-") as default_links:
         links = Path(args.links or default_links)
         done = threading.Event()

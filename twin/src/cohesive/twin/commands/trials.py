@@ -16,6 +16,7 @@ import json
 import sys
 from typing import Any, TextIO
 
+from cohesive.agent.scheduling import add_rt_priority_argument
 from cohesive.protocols.session import add_network_arguments
 from cohesive.twin.commands.flags import positive, whole
 from cohesive.twin.commands.lines import id_list, plural
@@ -49,6 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--seed", type=int, default=1, help="sensor-noise seed of the first repetition (default: 1)"
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    add_rt_priority_argument(parser)
     add_network_arguments(parser)
 
 
@@ -101,6 +103,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
                 emulate=emulate,
                 seed=seed,
                 rig=args.rig,
+                rt_priority=args.rt_priority,
             )
             launcher = Launcher(plan, options, progress)
             try:

@@ -17,6 +17,7 @@ import sys
 from typing import TextIO
 
 from cohesive.agent.commands.agent import add_trial_arguments
+from cohesive.agent.scheduling import add_rt_priority_argument
 from cohesive.protocols.session import add_network_arguments
 from cohesive.twin.commands.flags import positive
 from cohesive.twin.commands.lines import id_list
@@ -56,6 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="how long to wait for the agents' tokens, and in lockstep for each step [s] "
         "(default: 10)",
     )
+    add_rt_priority_argument(parser)
     add_network_arguments(parser)
 
 
@@ -84,6 +86,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     from cohesive.agent.clock import MonotonicClock
     from cohesive.agent.gains import check_law, file_origins
     from cohesive.agent.process import stop_on_signals
+    from cohesive.agent.scheduling import apply_rt_priority
     from cohesive.protocols import keys
     from cohesive.protocols.session import network_options, open_session
     from cohesive.twin.law_check import load_network
@@ -97,6 +100,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     options = network_options(args)
     duration = args.duration or scenario.trajectory.duration
     steps = max(1, round(duration / scenario.dt))
+    apply_rt_priority(args.rt_priority)
     with open_session(options, "client") as session:
         if args.agents is None:
             replies = session.liveliness().get(

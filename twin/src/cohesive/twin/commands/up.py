@@ -34,6 +34,7 @@ import sys
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, TextIO
 
+from cohesive.agent.scheduling import add_rt_priority_argument
 from cohesive.protocols.scenario import Scenario
 from cohesive.protocols.session import add_network_arguments
 from cohesive.twin.commands.flags import output_file, positive
@@ -97,6 +98,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="end the viewer with the trial (default: it stays open until Ctrl-C)",
     )
     add_hardware_arguments(parser)
+    add_rt_priority_argument(parser)
     add_network_arguments(parser)
 
 
@@ -195,6 +197,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         seed=args.seed,
         rig=args.rig,
         record=args.record,
+        rt_priority=args.rt_priority,
         view=None
         if args.view is None
         else Viewing(None if args.view == "default" else args.view, args.view_exit),

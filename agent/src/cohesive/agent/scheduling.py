@@ -1,0 +1,56 @@
+"""Real-time scheduling of a control process: SCHED_FIFO at a chosen priority, so that ordinary
+processes on a loaded computer cannot hold up its loop by tens of milliseconds.
+
+Linux only. It needs root, CAP_SYS_NICE or an RLIMIT_RTPRIO of at least the priority (a systemd
+service: ``CPUSchedulingPolicy=fifo``; a shell: ``ulimit -r``). The policy is set on the calling
+thread and inherited by every thread it starts later (Zenoh's, the serial reader's), so it is
+applied first, before any session opens. Processes started from a thread under it inherit it
+too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+from cohesive.protocols.errors import UserError
+
+FLAG = "--rt-priority"
+LOWEST = 1
+HIGHEST = 99
+"""SCHED_FIFO's priorities on Linux."""
+
+
+def add_rt_priority_argument(parser: argparse.ArgumentParser) -> None:
+    """``--rt-priority N`` on a command that runs a real-time loop or starts some."""
+    parser.add_argument(
+        FLAG,
+        type=int,
+        metavar="N",
+        help=f"run the control loops under SCHED_FIFO at priority N ({LOWEST}–{HIGHEST}; needs "
+        "root or CAP_SYS_NICE) so that other processes cannot delay them (default: the normal "
+        "scheduler)",
+    )
+
+
+def apply_rt_priority(priority: int | None) -> None:
+    """Put the calling thread, and the threads it starts from now on, under SCHED_FIFO at
+    ``priority``; nothing for None. UserError when out of range or not permitted."""
+    if priority is None:
+        return
+    if not LOWEST <= priority <= HIGHEST:
+        raise UserError(f"{FLAG}: {priority} is out of range; use {LOWEST}–{HIGHEST}")
+    if not hasattr(os, "sched_setscheduler"):
+        raise UserError(f"{FLAG}: SCHED_FIFO needs Linux")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:
+        raise UserError(
+            f"{FLAG}: not permitted to use SCHED_FIFO; run as root, grant CAP_SYS_NICE or raise "
+            f"RLIMIT_RTPRIO to {priority} (systemd: LimitRTPRIO={priority})"
+        ) from None
+
+
+def rt_priority_argv(priority: int | None) -> list[str]:
+    """The flag for a child process that is to run under the same priority."""
+    return [] if priority is None else [FLAG, str(priority)]
