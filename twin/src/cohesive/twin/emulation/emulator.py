@@ -126,8 +126,8 @@ class Emulator:
                 skip = behind - h
                 self._start += skip
                 self._skipped += skip
-            while time.monotonic() - self._start >= self.physics.time + h:
-                self._tick()
+            for _ in range(int((time.monotonic() - self._start - self.physics.time) / h)):
+                self._tick()  # at most MAX_CATCH_UP of steps: the ptys are served after them
             self._serve(self._start + self.physics.time + h - time.monotonic())
 
     def stats(self) -> EmulatorStats:
