@@ -1,0 +1,54 @@
+"""The serial driver's map from the MCU's µs clock to the host clock, against the true times of
+simulated reports: it counts the 2³² µs wrap (about every 71.6 minutes) and starts afresh when
+the MCU restarts; its estimate is never later than the fastest delivery seen since the start or
+the restart (plus the drift it allows), and never earlier than the truth."""
+
+from __future__ import annotations
+
+from cohesive.agent.serial_driver import CLOCK_DRIFT, _SampleClock
+
+PERIOD = 0.005
+"""Seconds between reports."""
+FASTEST = 0.0002
+"""The fastest delivery [s]: the part of the latency no clock map can see."""
+WRAP = 2**32
+"""The MCU counter's modulus [µs]."""
+
+
+def _errors(clock: _SampleClock, mcu_times: list[float], host_offsets: list[float],
+            latencies: list[float]) -> list[float]:  # fmt: skip
+    """Estimated minus true host time of each report [s], fed in order. A report taken at MCU
+    time T [s] was taken at host time T + offset and received ``latency`` later."""
+    errors = []
+    for mcu, offset, latency in zip(mcu_times, host_offsets, latencies, strict=True):
+        taken = mcu + offset
+        errors.append(clock.sample_time(round(mcu * 1e6) % WRAP, taken + latency) - taken)
+    return errors
+
+
+def _within_bounds(errors: list[float], seconds: float) -> bool:
+    slack = CLOCK_DRIFT * seconds + 1e-6  # the allowed rise of the estimate, and µs rounding
+    return all(FASTEST - 1e-6 <= e <= FASTEST + slack for e in errors)
+
+
+def test_the_2_32_us_wrap_is_counted_not_taken_for_a_restart() -> None:
+    start = WRAP * 1e-6 - 0.5  # half a second before the counter wraps
+    mcu_times = [start + k * PERIOD for k in range(200)]
+    latencies = [FASTEST + 0.0003 * (k % 3) for k in range(200)]
+    after_wrap = next(k for k, t in enumerate(mcu_times) if t >= WRAP * 1e-6)
+    latencies[after_wrap] = 0.008  # a slow delivery just after the wrap: it must not set the map
+    raws = [round(t * 1e6) % WRAP for t in mcu_times]
+    assert raws[after_wrap] < raws[after_wrap - 1]  # the counter did wrap
+    errors = _errors(_SampleClock(), mcu_times, [1234.5] * 200, latencies)
+    assert _within_bounds(errors, seconds=1.0), max(errors, key=lambda e: abs(e - FASTEST))
+
+
+def test_an_mcu_restart_starts_the_map_afresh() -> None:
+    before = [600.0 + k * PERIOD for k in range(100)]  # 10 minutes after power-up
+    after = [0.001 + k * PERIOD for k in range(100)]  # restarted: its clock counts from zero
+    host_at_restart = before[-1] + 2000.0 + PERIOD
+    offsets = [2000.0] * 100 + [host_at_restart - after[0]] * 100
+    latencies = [FASTEST + 0.0003 * (k % 3) for k in range(100)] * 2
+    errors = _errors(_SampleClock(), before + after, offsets, latencies)
+    assert _within_bounds(errors[:100], seconds=0.5)
+    assert _within_bounds(errors[100:], seconds=0.5), min(errors[100:])
