@@ -1,7 +1,7 @@
 """Faults on the serial link, each against a real emulator process on a pty: garbage and
 truncated frames, the emulator going silent (SIGSTOP), and its port disappearing (kill -9).
 Each time the agent stops the robot within 2 δt, reports the fault, and resumes when the link
-comes back; nothing crashes."""
+comes back, reporting where the robot really is; nothing crashes."""
 
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
+import serial
 
 from cohesive.agent.clock import MonotonicClock
 from cohesive.agent.gains import pinned_eigenvalues
@@ -24,13 +25,23 @@ from cohesive.agent.serial_driver import LinkConfig, SerialDriver
 from cohesive.agent.transport import Inbound, MemoryTransport
 from cohesive.protocols.messages import Command, RobotState, encode
 from cohesive.protocols.scenario import load_scenario
-from cohesive.protocols.serial_link import Stop, VelocityCommand
+from cohesive.protocols.serial_link import (
+    FrameSplitter,
+    Hello,
+    SensorReport,
+    Stop,
+    VelocityCommand,
+    decode_frame,
+    encode_frame,
+)
 from tests.serial_line import FaultyLine
 
 SCENARIO_PATH = "scenarios/paper.toml"
 SCENARIO = load_scenario(SCENARIO_PATH)
 DT = SCENARIO.dt
 ROBOT = "r1"
+RESOLUTION = SCENARIO.hardware.encoder_resolution
+"""One encoder count [m]."""
 
 
 class SpyDriver(SerialDriver):
@@ -158,17 +169,44 @@ def test_a_silent_emulator_stops_the_robot_and_it_resumes(tmp_path: Path) -> Non
         emulator.wait(10)
 
 
+def _move_and_settle(
+    port: Path, velocity: tuple[float, float, float], seconds: float
+) -> np.ndarray:
+    """Drive the robot on ``port`` ourselves (as another host would), feeding its watchdog with a
+    command every 20 ms, then wait until it holds (0.1 s within a count); returns its encoder
+    position [m]."""
+    with serial.serial_for_url(str(port), timeout=0.02) as link:
+        splitter = FrameSplitter()
+        link.write(encode_frame(Hello(), 0))
+        deadline = time.monotonic() + 5.0
+        next_command, last_command = time.monotonic(), time.monotonic() + seconds
+        positions: list[tuple[float, float, float]] = []
+        while len(positions) < 20 or np.ptp(positions[-20:], axis=0).max() > 1.5 * RESOLUTION:
+            assert time.monotonic() < deadline, "the successor never settled"
+            if time.monotonic() >= next_command and next_command <= last_command:
+                link.write(encode_frame(VelocityCommand(velocity, 30_000), 1))
+                next_command += 0.02
+            for raw in splitter.feed(link.read(max(1, link.in_waiting))):
+                report = decode_frame(raw)[1]
+                if isinstance(report, SensorReport) and time.monotonic() > last_command:
+                    positions.append(report.position)
+    return np.array(positions[-1])
+
+
 def test_a_killed_emulator_is_a_fault_and_the_agent_reconnects_to_its_successor(
     tmp_path: Path,
 ) -> None:
-    emulator = _emulator(tmp_path)
+    agent_port = tmp_path / "port"  # what the agent opens: a link we point at each emulator
+    emulator = _emulator(tmp_path / "first")
+    agent_port.symlink_to(tmp_path / "first" / ROBOT)
     successor: subprocess.Popen[str] | None = None
     try:
-        with _agent(tmp_path / ROBOT) as (_loop, transport, driver):
+        with _agent(agent_port) as (_loop, transport, driver):
             _wait_for(lambda: _resumed(transport, 0.0), 5, "the loop to run")
+            killed = time.monotonic()  # before the kill: the agent may notice it at once
             emulator.kill()
             emulator.wait()
-            killed = time.monotonic()
+            agent_port.unlink()  # nothing to reconnect to until the successor is ready
             _wait_for(lambda: _faulted(transport, killed) is not None, 2, "the fault")
             fault = _faulted(transport, killed)
             assert fault is not None
@@ -176,11 +214,18 @@ def test_a_killed_emulator_is_a_fault_and_the_agent_reconnects_to_its_successor(
             assert min(t for t in driver.stops if t > killed) - killed <= 2 * DT
             time.sleep(0.5)
             assert _faulted(transport, time.monotonic() - 0.1) is not None  # still stopped
-            successor = _emulator(tmp_path)
+            successor = _emulator(tmp_path / "second")
+            # The successor's robot is not where the first one left it: pushed 1.5 cm along y
+            # while the agent was away. The agent tared at the first robot's zero (at rest at
+            # home), so after reconnecting it must report the successor's encoder as it is.
+            where = _move_and_settle(tmp_path / "second" / ROBOT, (0.0, 0.05, 0.0), 0.3)
+            assert where[1] > 0.01
+            agent_port.symlink_to(tmp_path / "second" / ROBOT)
             back = time.monotonic()
             _wait_for(lambda: _resumed(transport, back), 10, "the loop to resume")
             assert driver.reconnects >= 1
-            assert np.all(np.isfinite([s.position for s in transport.states]))
+            first = next(s for s in _states_after(transport, back) if s.running and not s.fault)
+            np.testing.assert_allclose(first.position, where, rtol=0, atol=2 * RESOLUTION)
     finally:
         for process in (emulator, successor):
             if process is not None and process.poll() is None:
