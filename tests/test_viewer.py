@@ -1,10 +1,9 @@
 """The viewer's pure parts: layout, strain colours, robot modes, the fleet state, the series,
 the replay clock, frames and panel text; a replay read back from a recording; and a static
-check that no viewer module can publish, query or declare anything others could call."""
+check that only the networked modules touch Zenoh."""
 
 from __future__ import annotations
 
-import ast
 import contextlib
 import io
 from pathlib import Path
@@ -322,38 +321,10 @@ def test_a_replay_follows_the_clock_and_a_seek_rebuilds_the_state(tmp_path: Path
 
 # --- observation only -------------------------------------------------------------------
 
-FORBIDDEN = {
-    "put",
-    "get",
-    "delete",
-    "declare_publisher",
-    "declare_querier",
-    "declare_queryable",
-    "declare_token",
-    "declare_keyexpr",
-    "reply",
-    "reply_err",
-}
-"""Calls through which a Zenoh session publishes, queries, answers or announces itself."""
 NETWORKED = ("live.py", "commands/view.py")
-"""The viewer's only modules that hold a Zenoh session."""
-
-
-def _attribute_calls(module: Path) -> set[str]:
-    tree = ast.parse(module.read_text(encoding="utf-8"))
-    return {
-        node.func.attr
-        for node in ast.walk(tree)
-        if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
-    }
-
-
-@pytest.mark.parametrize("module", NETWORKED)
-def test_the_networked_viewer_modules_never_publish_query_or_declare_callables(
-    module: str,
-) -> None:
-    bad = _attribute_calls(VIEWER / module) & FORBIDDEN
-    assert not bad, f"{module} calls {sorted(bad)}"
+"""The viewer's only modules that hold a Zenoh session. That they only subscribe is shown by the
+spy of test_viewer_live.py, which sees what the viewer publishes, queries or announces while a
+trial runs (a scan of attribute names proved nothing: an alias or getattr escaped it)."""
 
 
 def test_no_other_viewer_module_touches_the_network() -> None:
