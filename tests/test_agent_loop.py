@@ -147,7 +147,8 @@ def _follower_dsr(
     """Paper Eq. 14 for a follower (k̂_d = 0) with a one-step delay, written out here."""
     beta = SCENARIO.law.beta
     assert beta is not None
-    return y - ALPHA_BETA_DT * f + (y - y_past) - beta * (f - f_past)
+    result: np.ndarray = y - ALPHA_BETA_DT * f + (y - y_past) - beta * (f - f_past)
+    return result
 
 
 class FaultingDriver(SimDriver):

@@ -70,7 +70,7 @@ def test_a_force_reading_for_another_request_is_dropped_and_counted(
 
     def answer(query: zenoh.Query) -> None:
         query.reply(keys.twin_sense(FLEET, "r1"), reply)
-        query.drop()
+        query.drop()  # type: ignore[no-untyped-call]
 
     queryable = session.declare_queryable(keys.twin_sense(FLEET, "r1"), answer)
     try:

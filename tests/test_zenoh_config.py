@@ -80,7 +80,7 @@ def guarded_router(tmp_path: Path) -> Iterator[str]:
     def accept(robot: str, key: str) -> Callable[[zenoh.Query], None]:
         def answer(query: zenoh.Query) -> None:
             query.reply(key, encode(CommandReply(robot=robot, accepted=True)))
-            query.drop()
+            query.drop()  # type: ignore[no-untyped-call]
 
         return answer
 
