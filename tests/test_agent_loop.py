@@ -199,7 +199,7 @@ def test_after_a_short_fault_the_law_resumes_its_history_and_after_a_long_one_re
     last_law = max(i for i in range(back) if not states[i].fault)  # the law's last update
     y, f = np.array(states[back].position), after[0]
     if resumes:
-        past_y, past_f = np.array(states[last_law].position), np.array(states[last_law].force)
+        past_y, past_f = np.array(states[last_law].position), before[-1]  # bridged, if stale
     else:
         past_y, past_f = y, f  # from rest: the reinforcement starts from this reading
     expected = _follower_dsr(y, past_y, f, past_f)
