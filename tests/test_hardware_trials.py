@@ -1,7 +1,17 @@
-"""Trials over serial ports on the hardware emulator: a mixed trial (r1, r2 emulated hardware,
-r3, r4 soft agents, joined by coupling forces) and repeated trials of both laws with every robot
-emulated, each cutting D̄ by at least 80 % with the cohesive DSR law, as in the paper's
-experiment."""
+"""Trials over serial ports on the hardware emulator, against the simulator: a mixed trial (r1,
+r2 emulated hardware, r3, r4 soft agents, joined by coupling forces), repeated trials of both
+laws with every robot emulated, and robots on serial ports given by hand. Each D̄ must land near
+the simulator's for the same law and duration, and the test computes the DSR's reduction of D̄
+(at least 80 %, as in the paper's experiment) from the per-trial values itself.
+
+The margins come from trials measured on this 2-core machine. The baseline's D̄ is robust to
+the rig and to the machine: 0.0583–0.0623 m against the simulator's 0.0582 m (+0 to +7 %). The
+DSR's is not: a clean trial gives 1.15–1.3 × the simulator's 0.00563 m (motor lag, encoder
+counts, load-cell noise), but a stall of the machine during the first seconds, when D peaks,
+can triple it (2.7–3.5 × in two of three trials with every robot emulated, whose processes keep
+both cores busy). So a DSR check passes when one of up to three trials (for repeated trials:
+the best of the three seeds) is within 0.7–1.6 × the simulator's. Each check fails the baseline
+law run in place of the DSR (about 10 ×) and a deformation twice what it is (2.3 × or more)."""
 
 from __future__ import annotations
 
@@ -11,14 +21,20 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from tests.runtime import free_endpoint
 
 pytestmark = pytest.mark.slow
 
+PAPER = "scenarios/paper.toml"
 ATTEMPTS = 3
-"""A shared machine's stalls can spoil one real-time trial, so a law gets up to three."""
+"""A machine's stall can spoil a real-time DSR trial, so one gets up to three."""
+BASELINE_MARGIN = 0.10
+"""The baseline's D̄ within this fraction of the simulator's."""
+DSR_RANGE = (0.7, 1.6)
+"""The DSR's D̄ between these multiples of the simulator's."""
 
 
 def _cohesive(*args: str, timeout: float) -> dict[str, Any]:
@@ -31,67 +47,106 @@ def _cohesive(*args: str, timeout: float) -> dict[str, Any]:
     return result
 
 
+def _simulated(duration: float) -> dict[str, float]:
+    """The simulator's D̄ [m] for each law over ``duration`` [s]."""
+    both = _cohesive(
+        "sim", PAPER, "--compare", "--duration", f"{duration:g}", "--json", timeout=120
+    )
+    return {law: both[law]["max_deformation_m"] for law in ("baseline", "dsr")}
+
+
+def _baseline_problem(value: float, simulated: float) -> str:
+    off = value / simulated - 1.0
+    return (
+        f"baseline D̄ {100 * off:+.1f} % from the simulator's" if abs(off) > BASELINE_MARGIN else ""
+    )
+
+
+def _dsr_problem(value: float, simulated: float) -> str:
+    low, high = DSR_RANGE
+    ratio = value / simulated
+    return "" if low <= ratio <= high else f"DSR D̄ {ratio:.2f} × the simulator's"
+
+
 def test_mixed_trial_two_emulated_robots_and_two_soft_agents() -> None:
+    simulated = _simulated(20.0)
+
     def trial(law: str) -> dict[str, Any]:
         return _cohesive(
-            "up", "scenarios/paper.toml", "--emulate", "r1,r2", "--clock", "realtime",
-            "--duration", "20", "--law", law, "--json", "--listen", free_endpoint(), timeout=180,
+            "up", PAPER, "--emulate", "r1,r2", "--clock", "realtime", "--duration", "20",
+            "--law", law, "--json", "--listen", free_endpoint(), timeout=180,
         )  # fmt: skip
 
     baseline = trial("baseline")
     assert baseline["agents"] == ["r1", "r2", "r3", "r4"]
     assert baseline["hardware"] == ["r1", "r2"]
     assert baseline["virtual"] == []
-    reductions = []
+    assert baseline["law"] == "baseline"
+    assert not _baseline_problem(baseline["max_deformation_m"], simulated["baseline"])
+    attempts = []
     for _ in range(ATTEMPTS):
         dsr = trial("dsr")
-        reductions.append(1.0 - dsr["max_deformation_m"] / baseline["max_deformation_m"])
-        if reductions[-1] >= 0.8:
+        assert dsr["law"] == "dsr"
+        value = dsr["max_deformation_m"]
+        reduction = 1.0 - value / baseline["max_deformation_m"]
+        problem = _dsr_problem(value, simulated["dsr"])
+        if reduction < 0.8:
+            problem += f" reduction {100 * reduction:.1f} %"
+        attempts.append(problem)
+        if not problem:
             break
-    assert max(reductions) >= 0.8, reductions
+    assert not attempts[-1], attempts
 
 
 def test_repeated_trials_report_mean_and_spread_for_both_laws() -> None:
-    def trials() -> dict[str, Any]:
-        return _cohesive(
-            "trials", "scenarios/paper.toml", "--emulate", "all", "--repeat", "3", "--duration",
-            "20", "--json", "--listen", free_endpoint(), timeout=900,
-        )  # fmt: skip
-
-    summary = trials()
-    if summary["reduction_pct"]["max_deformation_m"]["mean"] < 80.0:
-        summary = trials()  # once more: a stall of the whole machine spoils real-time trials
+    simulated = _simulated(20.0)
+    summary = _cohesive(
+        "trials", PAPER, "--emulate", "all", "--repeat", "3", "--duration", "20", "--json",
+        "--listen", free_endpoint(), timeout=900,
+    )  # fmt: skip
     assert summary["seeds"] == [1, 2, 3]
-    for law in ("baseline", "dsr"):
-        for metric in ("max_deformation_m", "max_force_n"):
-            entry = summary[law][metric]
-            assert len(entry["values"]) == 3
-            assert entry["mean"] == pytest.approx(sum(entry["values"]) / 3)
-            assert entry["std"] >= 0.0
-    # The baseline is robust to the rig's noise: close to the simulator's 0.0582 m.
-    assert summary["baseline"]["max_deformation_m"]["mean"] == pytest.approx(0.0582, rel=0.05)
-    assert summary["reduction_pct"]["max_deformation_m"]["mean"] >= 80.0
+    values = {law: np.array(summary[law]["max_deformation_m"]["values"]) for law in simulated}
+    assert [len(v) for v in values.values()] == [3, 3]
+    reductions = 100.0 * (1.0 - values["dsr"] / values["baseline"])  # per seed, as the paper
+    problems = [
+        _baseline_problem(float(np.median(values["baseline"])), simulated["baseline"]),
+        _dsr_problem(float(values["dsr"].min()), simulated["dsr"]),
+        "" if reductions.max() >= 80.0 else f"reductions {np.round(reductions, 1).tolist()} %",
+    ]
+    assert not any(problems), (problems, values)
+    for law, entry in ((law, summary[law]["max_deformation_m"]) for law in simulated):
+        assert entry["mean"] == pytest.approx(values[law].mean(), rel=1e-12)
+        assert entry["std"] == pytest.approx(np.std(values[law], ddof=1), rel=1e-12)
+    reported = summary["reduction_pct"]["max_deformation_m"]
+    np.testing.assert_allclose(reported["values"], reductions, rtol=1e-12)
+    assert reported["mean"] == pytest.approx(reductions.mean(), rel=1e-12)
 
 
 def test_robots_on_given_serial_ports(tmp_path: Path) -> None:
+    simulated = _simulated(3.0)
     emulator = subprocess.Popen(
-        [sys.executable, "-m", "cohesive.cli", "emulate", "scenarios/paper.toml", "--robots",
-         "r3,r4", "--links", str(tmp_path)],
+        [sys.executable, "-m", "cohesive.cli", "emulate", PAPER, "--robots", "r3,r4", "--links",
+         str(tmp_path)],
         stdout=subprocess.PIPE, text=True,
     )  # fmt: skip
+    attempts = []
     try:
         assert emulator.stdout is not None
         ports = dict(line.split() for line in iter(emulator.stdout.readline, "ready\n"))
         assert set(ports) == {"r3", "r4"}
-        result = _cohesive(
-            "up", "scenarios/paper.toml", "--serial", f"r3={ports['r3']}", "--serial",
-            f"r4={ports['r4']}", "--agents", "none", "--duration", "3", "--json", "--listen",
-            free_endpoint(), timeout=120,
-        )  # fmt: skip
+        for _ in range(ATTEMPTS):
+            result = _cohesive(
+                "up", PAPER, "--serial", f"r3={ports['r3']}", "--serial", f"r4={ports['r4']}",
+                "--agents", "none", "--duration", "3", "--json", "--listen", free_endpoint(),
+                timeout=120,
+            )  # fmt: skip
+            assert result["agents"] == ["r3", "r4"]
+            assert result["hardware"] == ["r3", "r4"]
+            assert result["virtual"] == ["r1", "r2"]
+            attempts.append(_dsr_problem(result["max_deformation_m"], simulated["dsr"]))
+            if not attempts[-1]:
+                break
     finally:
         emulator.terminate()
         emulator.wait(10)
-    assert result["agents"] == ["r3", "r4"]
-    assert result["hardware"] == ["r3", "r4"]
-    assert result["virtual"] == ["r1", "r2"]
-    assert 0.0 < result["max_deformation_m"] < 0.05
+    assert not attempts[-1], attempts

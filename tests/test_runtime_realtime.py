@@ -1,53 +1,138 @@
 """A real-time trial with four agent processes tracks the simulator: D̄ within 5 % over the
-same 20 s, with loop jitter and sensing age measured and reported.
+same 20 s, its steps δt apart in real time, and every agent's loop on its period, with few
+overruns, its jitter and its sensing age measured and small.
 
-Single trials on this shared 2-core machine land within about 2 % of the simulator, with a rare
-one near 5 % when the machine stalls a process for tens of milliseconds. So the test runs up
-to three trials and needs one within 5 %; a systematic error fails all three."""
+Each agent reports once a second (``Health``). A robot's typical second, the median of its
+reports while it runs, must show a jitter p99 below a third of a period, a sensing age p99 below
+two thirds of one and a mean period within 10 % of δt. What each bound catches: a loop on
+relative deadlines (it drifts, then skips) or waking half a period late has a jitter p99 near
+δt/2 or more; one that sleeps a whole period late skips every other deadline, so its mean period
+is 2 δt and it overruns at every update; a force that waits for the twin's next tick is up to a
+period old; a twin ticking late stretches its steps beyond δt each.
+
+On this shared 2-core machine a trial lands within about 2 % of the simulator when nothing
+stalls it, but a stall of a process while D peaks (the first 3 s) can spoil it by tens of per
+cent or more (measured, at a load of 1–3: +1.7, +2.2, +3.5, +4.1 and +8 %, and six from +36
+to +457 %). So the test runs up to three trials and needs one within every bound; a systematic
+error fails all three."""
 
 from __future__ import annotations
 
 import json
+import statistics
 import subprocess
 import sys
+from collections import defaultdict
 
 import pytest
+import zenoh
 
+from cohesive.protocols import keys
+from cohesive.protocols.messages import Health, MessageError, decode
+from cohesive.protocols.scenario import load_scenario
+from cohesive.protocols.session import NetworkOptions
+from cohesive.twin.launcher import Launcher, Plan
+from cohesive.twin.metrics import TrialMetrics
 from tests.runtime import free_endpoint
 
 PAPER = "scenarios/paper.toml"
-
-
-def _json(*argv: str) -> dict[str, object]:
-    done = subprocess.run(
-        [sys.executable, "-m", "cohesive.cli", *argv, "--json"],
-        capture_output=True,
-        text=True,
-        check=False,
-        timeout=300,
-    )
-    assert done.returncode == 0, done.stderr
-    return json.loads(done.stdout)
-
-
+SCENARIO = load_scenario(PAPER)
+DURATION = 20.0
+STEPS = round(DURATION / SCENARIO.dt)
+PERIOD_MS = 1e3 * SCENARIO.dt
 ATTEMPTS = 3
+TOLERANCE = 0.05
+"""D̄ against the simulator's, relative."""
+JITTER_BOUND_MS = PERIOD_MS / 3
+"""A robot's typical jitter p99 stays below a third of a period [ms] (measured: 0.2–6 ms)."""
+AGE_BOUND_MS = 2 * PERIOD_MS / 3
+"""A robot's typical sensing age p99 stays below two thirds of a period [ms] (measured: 3.6–16
+ms, the most on a loaded machine); a force that waits for the twin's tick has one near δt."""
+OVERRUN_SHARE = 0.1
+"""An agent may overrun at most this share of the trial's updates: a stall of the machine costs
+a few (measured: 3–9 in a trial), a loop a period late overruns at every update."""
+
+
+class TimedLauncher(Launcher):
+    """``cohesive up``'s trial, keeping every health report the agents send."""
+
+    reports: zenoh.Subscriber[zenoh.handlers.Handler[zenoh.Sample]]
+
+    def _open(self) -> zenoh.Session:
+        session = super()._open()
+        self.reports = session.declare_subscriber(
+            keys.every_robot(self.fleet, "health"), zenoh.handlers.FifoChannel(100_000)
+        )
+        self._entities.append(self.reports)  # undeclared by close
+        return session
+
+    def running_reports(self) -> dict[str, list[Health]]:
+        """Each robot's reports of seconds in which it ran the law (call before ``close``)."""
+        found: dict[str, list[Health]] = defaultdict(list)
+        while (sample := self.reports.try_recv()) is not None:
+            try:
+                health = decode(sample.payload.to_bytes(), Health)
+            except MessageError:
+                continue
+            if health.jitter_p99_ms > 0.0:  # jitter is measured only while running
+                found[health.robot].append(health)
+        return found
+
+
+def _reference() -> float:
+    done = subprocess.run(
+        [sys.executable, "-m", "cohesive.cli", "sim", PAPER, "--duration", str(DURATION),
+         "--json"],
+        capture_output=True, text=True, check=True, timeout=300,
+    )  # fmt: skip
+    value: float = json.loads(done.stdout)["max_deformation_m"]
+    return value
+
+
+def _problems(metrics: TrialMetrics, launcher: TimedLauncher, reference: float) -> list[str]:
+    """What in this trial is out of bounds (empty when all is well)."""
+    problems = []
+    deviation = float(metrics.deformation.max()) / reference - 1.0
+    if abs(deviation) > TOLERANCE:
+        problems.append(f"D̄ {100 * deviation:+.1f} % from the simulator")
+    times = {s.step: s.time for s in launcher.observed.snapshots.values()}
+    steps, span = max(times) - min(times), times[max(times)] - times[min(times)]
+    if abs(span - steps * SCENARIO.dt) > 0.02 * steps * SCENARIO.dt:
+        problems.append(f"the twin's {steps} steps took {span:.2f} s")
+    reports = launcher.running_reports()
+    assert sorted(reports) == SCENARIO.robot_ids, sorted(reports)
+    for robot, healths in sorted(reports.items()):
+        typical = {
+            "jitter p99": (statistics.median(h.jitter_p99_ms for h in healths), JITTER_BOUND_MS),
+            "sensing age p99": (
+                statistics.median(h.sensing_age_p99_ms for h in healths),
+                AGE_BOUND_MS,
+            ),
+        }
+        for what, (value, bound) in typical.items():
+            if not 0.0 < value < bound:
+                problems.append(f"{robot}: {what} {value:.1f} ms")
+        period = statistics.median(h.period_mean_ms for h in healths)
+        if abs(period - PERIOD_MS) > 0.1 * PERIOD_MS:
+            problems.append(f"{robot}: mean period {period:.1f} ms")
+        if healths[-1].overruns > OVERRUN_SHARE * STEPS:
+            problems.append(f"{robot}: {healths[-1].overruns} overruns")
+    return problems
 
 
 @pytest.mark.slow
 def test_realtime_trial_with_four_agents_tracks_the_simulator() -> None:
-    reference = _json("sim", PAPER, "--duration", "20")
-    deviations = []
+    reference = _reference()
+    plan = Plan(PAPER, SCENARIO, SCENARIO.robot_ids, "realtime", "dsr", DURATION)
+    attempts: list[list[str]] = []
     for _ in range(ATTEMPTS):
-        trial = _json(
-            "up", PAPER, "--clock", "realtime", "--duration", "20", "--listen", free_endpoint()
-        )
-        assert trial["agents"] == ["r1", "r2", "r3", "r4"]
-        assert trial["virtual"] == []
-        assert trial["clock"] == "realtime"
-        assert trial["steps"] == reference["steps"]
-        assert trial["loop_jitter_p99_ms"] > 0.0
-        assert trial["sensing_age_p99_ms"] > 0.0
-        deviations.append(trial["max_deformation_m"] / reference["max_deformation_m"] - 1.0)
-        if abs(deviations[-1]) <= 0.05:
+        launcher = TimedLauncher(plan, NetworkOptions(listen=(free_endpoint(),)), lambda _: None)
+        try:
+            metrics = launcher.run()
+            assert metrics.count == STEPS + 1
+            attempts.append(_problems(metrics, launcher, reference))
+        finally:
+            launcher.close()
+        if not attempts[-1]:
             break
-    assert abs(deviations[-1]) <= 0.05, f"D̄ deviations from the simulator: {deviations}"
+    assert not attempts[-1], f"every trial was out of bounds: {attempts}"
