@@ -60,5 +60,8 @@ class QueriedForce:
             except MessageError:
                 self._dropped["sense"] += 1
                 continue
+            if (sensed.robot, sensed.kind) != (self._robot, self._kind):
+                self._dropped["sense"] += 1  # well-formed, but an answer to another request
+                continue
             return np.array(sensed.force, dtype=np.float64), time.monotonic() - began
         return None

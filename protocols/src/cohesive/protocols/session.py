@@ -38,22 +38,43 @@ class NetworkOptions:
     fleet: str = DEFAULT_FLEET
 
     def for_router(self) -> NetworkOptions:
-        """The options a router uses: listen on the default endpoint unless told otherwise."""
+        """The options a router uses: listen where --listen says, else where the config file
+        says, else on the default endpoint."""
+        listen = self.listen or _file_listen_endpoints(self.config_file) or (DEFAULT_ENDPOINT,)
         return NetworkOptions(
             connect=self.connect,
-            listen=self.listen or (DEFAULT_ENDPOINT,),
+            listen=listen,
             config_file=self.config_file,
             fleet=self.fleet,
         )
 
 
+def _config_file(path: str) -> zenoh.Config:
+    """The Zenoh config in ``path``; UserError naming --zenoh-config when it cannot be read."""
+    try:
+        return zenoh.Config.from_file(path)
+    except Exception as exc:  # zenoh raises its own error type for bad JSON5
+        raise UserError(f"--zenoh-config {path}: {_zenoh_reason(exc)}") from None
+
+
+def _file_listen_endpoints(path: str | None) -> tuple[str, ...]:
+    """A config file's router listen endpoints (a list, or a per-mode object's ``router``);
+    none when the file leaves them at Zenoh's default (every interface)."""
+    if path is None:
+        return ()
+    found = _config_file(path).get_json("listen/endpoints")
+    if found == zenoh.Config().get_json("listen/endpoints"):
+        return ()
+    endpoints = json.loads(found)
+    if isinstance(endpoints, dict):
+        endpoints = endpoints.get("router", [])
+    return tuple(str(endpoint) for endpoint in endpoints)
+
+
 def session_config(options: NetworkOptions, mode: Mode) -> zenoh.Config:
     """The Zenoh configuration for a process of ``mode`` with these options."""
     if options.config_file:
-        try:
-            config = zenoh.Config.from_file(options.config_file)
-        except Exception as exc:  # zenoh raises its own error type for bad JSON5
-            raise UserError(f"--zenoh-config {options.config_file}: {_zenoh_reason(exc)}") from None
+        config = _config_file(options.config_file)
         _insert(config, "mode", mode, "--zenoh-config")
     else:
         config = zenoh.Config()
