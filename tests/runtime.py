@@ -10,6 +10,12 @@ from cohesive.protocols.session import NetworkOptions
 from cohesive.twin.launcher import Launcher, Plan
 from cohesive.twin.metrics import TrialMetrics
 
+RT_PRIORITY = 10
+"""SCHED_FIFO priority of the real-time trials' control processes (CI runs as root): a trial
+measures the control system, not the stalls other processes on a 2-core machine cause."""
+RT_FLAGS = ["--rt-priority", str(RT_PRIORITY)]
+"""The flag that gives a command's control processes RT_PRIORITY."""
+
 
 def free_port() -> int:
     """A TCP port on 127.0.0.1 that nothing listens on now."""

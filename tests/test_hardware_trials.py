@@ -2,16 +2,18 @@
 r2 emulated hardware, r3, r4 soft agents, joined by coupling forces), repeated trials of both
 laws with every robot emulated, and robots on serial ports given by hand. Each D̄ must land near
 the simulator's for the same law and duration, and the test computes the DSR's reduction of D̄
-(at least 80 %, as in the paper's experiment) from the per-trial values itself.
+(at least 80 %, as in the paper's experiment) from the per-trial values itself. Trials last 5 s:
+the DSR's D̄ peaks within 3 s and the baseline's within 5 s (cohesive sim --duration).
 
 The margins come from trials measured on this 2-core machine. The baseline's D̄ is robust to
 the rig and to the machine: 0.0583–0.0623 m against the simulator's 0.0582 m (+0 to +7 %). The
-DSR's is not: a clean trial gives 1.15–1.3 × the simulator's 0.00563 m (motor lag, encoder
-counts, load-cell noise), but a stall of the machine during the first seconds, when D peaks,
-can triple it (2.7–3.5 × in two of three trials with every robot emulated, whose processes keep
-both cores busy). So a DSR check passes when one of up to three trials (for repeated trials:
-the best of the three seeds) is within 0.7–1.6 × the simulator's. Each check fails the baseline
-law run in place of the DSR (about 10 ×) and a deformation twice what it is (2.3 × or more)."""
+DSR's is not: a clean trial gives 1.1–1.3 × the simulator's 0.00563 m (motor lag, encoder
+counts, load-cell noise), but a stall of a process during the first seconds, when D peaks, can
+triple it. The control processes run under SCHED_FIFO (``--rt-priority``) as on a robot, which
+keeps other processes from stalling them, and a DSR check passes when one of two trials (for
+repeated trials: the best seed) is within 0.7–1.6 × the simulator's. Each check fails the
+baseline law run in place of the DSR (about 10 ×) and a deformation twice what it is (2.3 × or
+more)."""
 
 from __future__ import annotations
 
@@ -24,13 +26,15 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.runtime import free_endpoint
+from tests.runtime import RT_FLAGS, free_endpoint
 
 pytestmark = pytest.mark.slow
 
 PAPER = "scenarios/paper.toml"
-ATTEMPTS = 3
-"""A machine's stall can spoil a real-time DSR trial, so one gets up to three."""
+ATTEMPTS = 2
+"""A machine's stall can spoil a real-time DSR trial, so one gets a second attempt."""
+DURATION = 5.0
+"""Each trial's length [s]."""
 BASELINE_MARGIN = 0.10
 """The baseline's D̄ within this fraction of the simulator's."""
 DSR_RANGE = (0.7, 1.6)
@@ -69,12 +73,13 @@ def _dsr_problem(value: float, simulated: float) -> str:
 
 
 def test_mixed_trial_two_emulated_robots_and_two_soft_agents() -> None:
-    simulated = _simulated(20.0)
+    simulated = _simulated(DURATION)
 
     def trial(law: str) -> dict[str, Any]:
         return _cohesive(
-            "up", PAPER, "--emulate", "r1,r2", "--clock", "realtime", "--duration", "20",
-            "--law", law, "--json", "--listen", free_endpoint(), timeout=180,
+            "up", PAPER, "--emulate", "r1,r2", "--clock", "realtime", "--duration",
+            str(DURATION), "--law", law, "--json", *RT_FLAGS, "--listen", free_endpoint(),
+            timeout=180,
         )  # fmt: skip
 
     baseline = trial("baseline")
@@ -99,14 +104,14 @@ def test_mixed_trial_two_emulated_robots_and_two_soft_agents() -> None:
 
 
 def test_repeated_trials_report_mean_and_spread_for_both_laws() -> None:
-    simulated = _simulated(20.0)
+    simulated = _simulated(DURATION)
     summary = _cohesive(
-        "trials", PAPER, "--emulate", "all", "--repeat", "3", "--duration", "20", "--json",
-        "--listen", free_endpoint(), timeout=900,
+        "trials", PAPER, "--emulate", "all", "--repeat", "2", "--duration", str(DURATION),
+        "--json", *RT_FLAGS, "--listen", free_endpoint(), timeout=600,
     )  # fmt: skip
-    assert summary["seeds"] == [1, 2, 3]
+    assert summary["seeds"] == [1, 2]
     values = {law: np.array(summary[law]["max_deformation_m"]["values"]) for law in simulated}
-    assert [len(v) for v in values.values()] == [3, 3]
+    assert [len(v) for v in values.values()] == [2, 2]
     reductions = 100.0 * (1.0 - values["dsr"] / values["baseline"])  # per seed, as the paper
     problems = [
         _baseline_problem(float(np.median(values["baseline"])), simulated["baseline"]),
@@ -126,7 +131,7 @@ def test_robots_on_given_serial_ports(tmp_path: Path) -> None:
     simulated = _simulated(3.0)
     emulator = subprocess.Popen(
         [sys.executable, "-m", "cohesive.cli", "emulate", PAPER, "--robots", "r3,r4", "--links",
-         str(tmp_path)],
+         str(tmp_path), *RT_FLAGS],
         stdout=subprocess.PIPE, text=True,
     )  # fmt: skip
     attempts = []
@@ -137,8 +142,8 @@ def test_robots_on_given_serial_ports(tmp_path: Path) -> None:
         for _ in range(ATTEMPTS):
             result = _cohesive(
                 "up", PAPER, "--serial", f"r3={ports['r3']}", "--serial", f"r4={ports['r4']}",
-                "--agents", "none", "--duration", "3", "--json", "--listen", free_endpoint(),
-                timeout=120,
+                "--agents", "none", "--duration", "3", "--json", *RT_FLAGS, "--listen",
+                free_endpoint(), timeout=120,
             )  # fmt: skip
             assert result["agents"] == ["r3", "r4"]
             assert result["hardware"] == ["r3", "r4"]

@@ -1,6 +1,6 @@
 """A real-time trial with four agent processes tracks the simulator: D̄ within 5 % over the
-same 20 s, its steps δt apart in real time, and every agent's loop on its period, with few
-overruns, its jitter and its sensing age measured and small.
+same 5 s (D̄ peaks within the first 3 s), its steps δt apart in real time, and every agent's
+loop on its period, with few overruns, its jitter and its sensing age measured and small.
 
 Each agent reports once a second (``Health``). A robot's typical second, the median of its
 reports while it runs, must show a jitter p99 below a third of a period, a sensing age p99 below
@@ -10,15 +10,16 @@ relative deadlines (it drifts, then skips) or waking half a period late has a ji
 is 2 δt and it overruns at every update; a force that waits for the twin's next tick is up to a
 period old; a twin ticking late stretches its steps beyond δt each.
 
-On this shared 2-core machine a trial lands within about 2 % of the simulator when nothing
-stalls it, but a stall of a process while D peaks (the first 3 s) can spoil it by tens of per
-cent or more (measured, at a load of 1–3: +1.7, +2.2, +3.5, +4.1 and +8 %, and six from +36
-to +457 %). So the test runs up to three trials and needs one within every bound; a systematic
-error fails all three."""
+The control processes run under SCHED_FIFO (``--rt-priority``), as on a robot. Under the normal
+scheduler, a stall of a process while D peaks spoils a trial by tens of per cent or more on a
+loaded 2-core machine (measured at a load of 6–10: +497 % and two trials that never started;
+under SCHED_FIFO at the same load, +10 %, +77 % and +12 % for the mixed hardware trial). A
+trial still gets a second attempt; a systematic error fails both."""
 
 from __future__ import annotations
 
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -33,14 +34,14 @@ from cohesive.protocols.scenario import load_scenario
 from cohesive.protocols.session import NetworkOptions
 from cohesive.twin.launcher import Launcher, Plan
 from cohesive.twin.metrics import TrialMetrics
-from tests.runtime import free_endpoint
+from tests.runtime import RT_PRIORITY, free_endpoint
 
 PAPER = "scenarios/paper.toml"
 SCENARIO = load_scenario(PAPER)
-DURATION = 20.0
+DURATION = 5.0
 STEPS = round(DURATION / SCENARIO.dt)
 PERIOD_MS = 1e3 * SCENARIO.dt
-ATTEMPTS = 3
+ATTEMPTS = 2
 TOLERANCE = 0.05
 """D̄ against the simulator's, relative."""
 JITTER_BOUND_MS = PERIOD_MS / 3
@@ -123,13 +124,17 @@ def _problems(metrics: TrialMetrics, launcher: TimedLauncher, reference: float) 
 @pytest.mark.slow
 def test_realtime_trial_with_four_agents_tracks_the_simulator() -> None:
     reference = _reference()
-    plan = Plan(PAPER, SCENARIO, SCENARIO.robot_ids, "realtime", "dsr", DURATION)
+    plan = Plan(
+        PAPER, SCENARIO, SCENARIO.robot_ids, "realtime", "dsr", DURATION, rt_priority=RT_PRIORITY
+    )
     attempts: list[list[str]] = []
     for _ in range(ATTEMPTS):
         launcher = TimedLauncher(plan, NetworkOptions(listen=(free_endpoint(),)), lambda _: None)
         try:
             metrics = launcher.run()
             assert metrics.count == STEPS + 1
+            agents = [child for child in launcher.children if child.name != "twin"]
+            assert [os.sched_getscheduler(a.process.pid) for a in agents] == [os.SCHED_FIFO] * 4
             attempts.append(_problems(metrics, launcher, reference))
         finally:
             launcher.close()

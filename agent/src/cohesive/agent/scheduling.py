@@ -11,7 +11,9 @@ too.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
+from collections.abc import Iterator
 
 from cohesive.protocols.errors import UserError
 
@@ -49,6 +51,23 @@ def apply_rt_priority(priority: int | None) -> None:
             f"{FLAG}: not permitted to use SCHED_FIFO; run as root, grant CAP_SYS_NICE or raise "
             f"RLIMIT_RTPRIO to {priority} (systemd: LimitRTPRIO={priority})"
         ) from None
+
+
+@contextlib.contextmanager
+def rt_priority_for_new_threads(priority: int | None) -> Iterator[None]:
+    """Inside, the calling thread runs under ``apply_rt_priority``; on the way out it gets its
+    own policy back, while the threads it started inside keep SCHED_FIFO. For a process that
+    routes a trial's traffic (Zenoh's threads start with its session) but must not pass the
+    policy on to the processes it starts later."""
+    if priority is None:
+        yield
+        return
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    apply_rt_priority(priority)
+    try:
+        yield
+    finally:
+        os.sched_setscheduler(0, policy, param)
 
 
 def rt_priority_argv(priority: int | None) -> list[str]:

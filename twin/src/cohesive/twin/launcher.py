@@ -24,7 +24,7 @@ from typing import Any, Literal, TypeVar
 import numpy as np
 import zenoh
 
-from cohesive.agent.scheduling import rt_priority_argv
+from cohesive.agent.scheduling import rt_priority_argv, rt_priority_for_new_threads
 from cohesive.agent.validation import STOPPED
 from cohesive.protocols import keys
 from cohesive.protocols.errors import UserError
@@ -265,7 +265,8 @@ class Launcher:
     # --- network observation ------------------------------------------------------------
 
     def _open(self) -> zenoh.Session:
-        session = open_session(self.options, self._mode)
+        with rt_priority_for_new_threads(self.plan.rt_priority):  # the router's threads
+            session = open_session(self.options, self._mode)
         self._session = session
         fleet = self.fleet
         self._entities = [

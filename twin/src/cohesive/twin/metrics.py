@@ -9,7 +9,6 @@ from collections import deque
 
 import numpy as np
 import numpy.typing as npt
-from scipy.spatial import ConvexHull
 
 Array = npt.NDArray[np.float64]
 
@@ -47,6 +46,8 @@ def deformation(displacement: Array) -> float:
     if projected.shape[1] == 1:
         return extent * float(projected.max() - projected.min())
     if len(projected) > projected.shape[1] + 1:
+        from scipy.spatial import ConvexHull  # here: importing it costs a process 1–3 s
+
         projected = projected[ConvexHull(projected).vertices]
     return extent * _brute_force_diameter(projected)
 
