@@ -17,10 +17,12 @@ import numpy as np
 import pytest
 
 from cohesive.agent.clock import MonotonicClock
+from cohesive.agent.scheduling import rt_priority_for_new_threads
 from cohesive.agent.serial_driver import LinkConfig, SerialDriver
 from cohesive.protocols.hardware import Hardware, Rig
 from cohesive.protocols.scenario import Robot, load_scenario
 from cohesive.twin.emulation.emulator import Emulator
+from tests.runtime import RT_PRIORITY
 
 PAPER = load_scenario("scenarios/paper.toml")
 
@@ -39,7 +41,10 @@ def _sleep_until(moment: float) -> None:
 
 def test_tare_sign_scale_and_readings_carried_to_the_read(tmp_path: Path) -> None:
     clock = MonotonicClock()
-    with Emulator(SCENARIO, ["r1", "r2"], tmp_path, RIG, seed=3) as emulator:
+    with (
+        rt_priority_for_new_threads(RT_PRIORITY),  # this loop, the emulator and the driver
+        Emulator(SCENARIO, ["r1", "r2"], tmp_path, RIG, seed=3) as emulator,
+    ):
         gain = -1 * 2.0  # the robot's force_sign × force_scale, as the agent passes it
         link = LinkConfig(str(emulator.ports["r2"]), force_gain=gain)
         with SerialDriver(link, clock, Counter()) as driver:

@@ -3,7 +3,9 @@ closed on every exit path (a callback left declared would keep the process from 
 
 from __future__ import annotations
 
+import os
 import signal
+import sys
 import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -35,3 +37,18 @@ def interrupt_on_sigterm() -> Iterator[None]:
         yield
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+def give_up_after(limit: float, name: str) -> threading.Timer:
+    """Start a watch on a shutdown: if the process is still here ``limit`` [s] later (a Zenoh
+    session that waits for a frozen peer, a server that waits for a client), it says so on
+    stderr and exits with code 1 instead of hanging. ``cancel`` the timer once done."""
+
+    def exit_now() -> None:
+        print(f"{name}: shutting down took over {limit:g} s; exiting", file=sys.stderr, flush=True)
+        os._exit(1)
+
+    timer = threading.Timer(limit, exit_now)
+    timer.daemon = True
+    timer.start()
+    return timer

@@ -30,6 +30,9 @@ if TYPE_CHECKING:
 
 DEFAULT_PORT = 8765
 """Foxglove's usual WebSocket port."""
+SHUTDOWN_LIMIT = 15.0
+"""Seconds the bridge may take to close its session and server after Ctrl-C (a Zenoh session
+close can take 10 s when a peer is frozen)."""
 IDLE_WAIT = 0.01
 """Wait between two drains of an empty subscription [s]: the most a sample waits to go out."""
 
@@ -61,7 +64,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
 
     import foxglove
 
-    from cohesive.agent.process import interrupt_on_sigterm, stop_on_signals
+    from cohesive.agent.process import give_up_after, interrupt_on_sigterm, stop_on_signals
     from cohesive.protocols.errors import UserError
     from cohesive.protocols.scenario import load_scenario
     from cohesive.protocols.session import network_options, open_session
@@ -93,12 +96,14 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
                         while not stop.is_set():
                             if not subscription.pump(bridge):
                                 stop.wait(IDLE_WAIT)
+                    watch = give_up_after(SHUTDOWN_LIMIT, "cohesive foxglove")
                 finally:
                     subscription.close()
             finally:
                 session.close()  # type: ignore[no-untyped-call]
         finally:
             server.stop()
+    watch.cancel()
     print(
         f"cohesive foxglove: stopped; {bridge.received} messages received, "
         f"{bridge.dropped} dropped, {bridge.scenes} scenes sent",
