@@ -9,7 +9,7 @@ import re
 import pytest
 
 from cohesive.cli import build_parser
-from cohesive.twin.commands.flags import positive
+from cohesive.cli.flags import positive
 
 PARSER, _ = build_parser()
 SUBPARSERS = next(a for a in PARSER._actions if isinstance(a, argparse._SubParsersAction))

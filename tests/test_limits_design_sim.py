@@ -14,7 +14,6 @@ from typing import Any
 import msgspec
 import numpy as np
 import pytest
-import tomli_w
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -24,6 +23,7 @@ from cohesive.twin.commands import design as design_command
 from cohesive.twin.commands import sim as sim_command
 from cohesive.twin.design import select_gains, unit_step_speeds
 from cohesive.twin.network import Network
+from cohesive.twin.scenario_toml import scenario_toml
 from cohesive.twin.topologies import chain
 from tests.conftest import PAPER, Outcome
 from tests.networks import RandomNetwork, networks
@@ -32,19 +32,11 @@ from tests.reference import dense_matrices, eq4_run, eq13_run
 PAPER_TEXT = PAPER.read_text(encoding="utf-8")
 
 
-def _without_nones(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {k: _without_nones(v) for k, v in value.items() if v is not None}
-    if isinstance(value, list):
-        return [_without_nones(v) for v in value]
-    return value
-
-
 @pytest.fixture(scope="module")
 def chain_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A 1000-robot chain of 5 N/m springs led by its first robot, as a scenario file."""
     path = tmp_path_factory.mktemp("chain") / "chain1000.toml"
-    path.write_text(tomli_w.dumps(_without_nones(msgspec.to_builtins(chain(1000)))), "utf-8")
+    path.write_text(scenario_toml(chain(1000)), "utf-8")
     return path
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from cohesive.twin.commands.paper import SHIPPED, scenario_path
+from cohesive.twin.commands.shipped import SHIPPED, scenario_path
 from tests.conftest import PAPER, Outcome
 
 PNG = b"\x89PNG\r\n\x1a\n"

@@ -20,6 +20,7 @@ import argparse
 import sys
 from typing import TextIO
 
+from cohesive.cli.flags import add_scenario_argument, add_trial_arguments
 from cohesive.protocols.session import add_network_arguments
 
 SENSE_TIMEOUT = 0.5
@@ -32,7 +33,7 @@ next update at the latest notices, within 2 δt of the last report."""
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cohesive agent``."""
-    parser.add_argument("scenario", metavar="SCENARIO", help="scenario file (TOML)")
+    add_scenario_argument(parser)
     parser.add_argument("--robot", required=True, metavar="ID", help="which robot this is")
     parser.add_argument(
         "--driver",
@@ -56,29 +57,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     add_trial_arguments(parser)
     add_network_arguments(parser)
-
-
-CLOCK_HELP = (
-    "realtime: every process ticks on its own monotonic clock every δt; lockstep: the twin is "
-    "the clock and each step waits for every robot (soft robots only; fast and exact) "
-    "(default: realtime)"
-)
-
-
-def add_trial_arguments(parser: argparse.ArgumentParser) -> None:
-    """Flags that a process of one trial takes (``agent`` and ``twin``)."""
-    parser.add_argument(
-        "--clock", choices=["realtime", "lockstep"], default="realtime", help=CLOCK_HELP
-    )
-    parser.add_argument(
-        "--law", choices=["baseline", "dsr"], help="the law to run (default: the scenario's)"
-    )
-    parser.add_argument(
-        "--opening-goal",
-        action="store_true",
-        help="refuse goals until the trial's own opening goal arrives, so that none is "
-        "silently replaced by it (cohesive up starts its processes so)",
-    )
 
 
 def run(args: argparse.Namespace, out: TextIO) -> int:

@@ -19,20 +19,28 @@ import argparse
 import json
 from typing import TYPE_CHECKING, Any, TextIO
 
-from cohesive.twin.commands.flags import output_file, positive
+from cohesive.cli.flags import add_json_argument, add_scenario_argument, output_file, positive
 
 if TYPE_CHECKING:
+    import contextlib
+
+    from cohesive.agent.clock import MonotonicClock
+    from cohesive.agent.drivers import Driver
+    from cohesive.protocols.hardware import Rig
     from cohesive.protocols.scenario import Scenario
+    from cohesive.twin.calibration import Step
     from cohesive.twin.design import Gains
     from cohesive.twin.network import Network
 
 DISTANCE = 0.05
 """Default move [m]: 5 cm, about a sixth of the springs' length in the paper's rig."""
+PROBE_SPEED = 0.5
+"""Each move runs at this fraction of the hardware's speed limit."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cohesive calibrate``."""
-    parser.add_argument("scenario", metavar="SCENARIO", help="scenario file (TOML)")
+    add_scenario_argument(parser)
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--emulate", action="store_true", help="calibrate the emulated rig")
     source.add_argument(
@@ -64,83 +72,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="T",
         help="design target [s] (default: the input's law)",
     )
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    add_json_argument(parser)
 
 
 def run(args: argparse.Namespace, out: TextIO) -> int:
     """Run ``cohesive calibrate``; returns the exit code."""
-    import contextlib
-    import tempfile
-    from collections import Counter
-    from pathlib import Path
-
-    import numpy as np
-
-    from cohesive.agent.clock import MonotonicClock
-    from cohesive.agent.drivers import Driver
-    from cohesive.agent.serial_driver import LinkConfig, SerialDriver
-    from cohesive.protocols.errors import UserError
-    from cohesive.protocols.hardware import load_rig
     from cohesive.twin.calibration import identification_order, stiffnesses
-    from cohesive.twin.commands.up import parse_serial
-    from cohesive.twin.emulation.emulator import Emulator
     from cohesive.twin.law_check import load_network
-    from cohesive.twin.probing import Probe
 
     scenario, network = load_network(args.scenario)
     order = identification_order(scenario)
-    pairs = {frozenset(s.between) for s in scenario.springs}
-    if not args.emulate and (args.rig or args.seed is not None):
-        raise UserError("--rig and --seed are for --emulate")
-    rig = load_rig(args.rig, pairs) if args.rig else None
-    ports = {} if args.emulate else parse_serial(args.serial, scenario.robot_ids)
-    missing = [rid for rid in scenario.robot_ids if not args.emulate and rid not in ports]
-    if missing:
-        raise UserError(f"--serial: give a port for every robot; missing {', '.join(missing)}")
+    rig = _rig(args, scenario)
+    ports = _ports(args, scenario)
     settling = args.settling_time or _dsr_settling_time(scenario, network)
-    clock = MonotonicClock()
-    step = np.array(scenario.trajectory.step, dtype=np.float64)
-    direction = step if np.linalg.norm(step) > 0 else np.array([1.0, 0.0, 0.0])
-    config = {robot.id: robot for robot in scenario.robots}
-    sums: dict[str, float] = {}
-    with contextlib.ExitStack() as stack:
-        if args.emulate:
-            links = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="cohesive-")))
-            emulator = stack.enter_context(
-                Emulator(scenario, scenario.robot_ids, links, rig, args.seed)
-            )
-            ports = {rid: str(path) for rid, path in emulator.ports.items()}
-            max_speed = (rig.hardware if rig and rig.hardware else scenario.hardware).max_speed
-        else:
-            max_speed = scenario.hardware.max_speed
-        drivers: dict[str, Driver] = {}
-        for rid in scenario.robot_ids:
-            gain = config[rid].force_sign * config[rid].force_scale
-            link = LinkConfig(ports[rid], force_gain=gain, report_timeout=scenario.dt)
-            drivers[rid] = stack.enter_context(SerialDriver(link, clock, Counter()))
-        probe = Probe(drivers, clock, scenario.dt, direction)
-        for number, step_ in enumerate(order, 1):
-            if not args.json:
-                out.write(f"[{number}/{len(order)}] moving {step_.robot} {args.distance:g} m\n")
-                out.flush()
-            sums[step_.robot] = probe.stiffness_sum(step_.robot, args.distance, 0.5 * max_speed)
-    estimated = stiffnesses(order, sums)
+    estimated = stiffnesses(order, _measure(args, scenario, order, rig, ports, out))
     calibrated, gains = _calibrated(scenario, estimated, settling)
     _write(calibrated, args.out, args.scenario, settling)
-    true = {frozenset(s.between): s.stiffness for s in (rig.springs if rig else [])}
-    rows: list[dict[str, Any]] = []
-    for spring in scenario.springs:
-        pair = frozenset(spring.between)
-        row: dict[str, Any] = {
-            "between": list(spring.between),
-            "estimated_n_m": estimated[pair],
-            "scenario_n_m": spring.stiffness,
-        }
-        if args.emulate:
-            actual = true.get(pair, spring.stiffness)
-            row["rig_n_m"] = actual
-            row["error_pct"] = 100.0 * (estimated[pair] - actual) / actual
-        rows.append(row)
+    rows = _rows(scenario, estimated, rig, args.emulate)
     summary = {
         "springs": rows,
         "settling_time_s": settling,
@@ -159,7 +107,119 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     return 0
 
 
+def _rig(args: argparse.Namespace, scenario: Scenario) -> Rig | None:
+    """The true rig of --rig (None: the scenario's), refused without --emulate."""
+    from cohesive.protocols.errors import UserError
+    from cohesive.protocols.hardware import load_rig
+
+    if not args.emulate and (args.rig or args.seed is not None):
+        raise UserError("--rig and --seed are for --emulate")
+    pairs = {frozenset(s.between) for s in scenario.springs}
+    return load_rig(args.rig, pairs) if args.rig else None
+
+
+def _ports(args: argparse.Namespace, scenario: Scenario) -> dict[str, str]:
+    """Robot id → serial port from --serial, one for every robot ({} with --emulate)."""
+    from cohesive.protocols.errors import UserError
+    from cohesive.twin.commands.robot_lists import serial_ports
+
+    if args.emulate:
+        return {}
+    ports = serial_ports(args.serial, scenario.robot_ids)
+    missing = [rid for rid in scenario.robot_ids if rid not in ports]
+    if missing:
+        raise UserError(f"--serial: give a port for every robot; missing {', '.join(missing)}")
+    return ports
+
+
+def _measure(
+    args: argparse.Namespace,
+    scenario: Scenario,
+    order: list[Step],
+    rig: Rig | None,
+    ports: dict[str, str],
+    out: TextIO,
+) -> dict[str, float]:
+    """Move each robot of ``order`` in turn: robot id → the sum of its springs' k [N/m]."""
+    import contextlib
+
+    import numpy as np
+
+    from cohesive.agent.clock import MonotonicClock
+    from cohesive.twin.probing import Probe
+
+    clock = MonotonicClock()
+    step = np.array(scenario.trajectory.step, dtype=np.float64)
+    direction = step if np.linalg.norm(step) > 0 else np.array([1.0, 0.0, 0.0])
+    sums: dict[str, float] = {}
+    with contextlib.ExitStack() as stack:
+        drivers, max_speed = _connect(stack, args, scenario, rig, ports, clock)
+        probe = Probe(drivers, clock, scenario.dt, direction)
+        for number, move in enumerate(order, 1):
+            if not args.json:
+                out.write(f"[{number}/{len(order)}] moving {move.robot} {args.distance:g} m\n")
+                out.flush()
+            speed = PROBE_SPEED * max_speed
+            sums[move.robot] = probe.stiffness_sum(move.robot, args.distance, speed)
+    return sums
+
+
+def _connect(
+    stack: contextlib.ExitStack[bool | None],
+    args: argparse.Namespace,
+    scenario: Scenario,
+    rig: Rig | None,
+    ports: dict[str, str],
+    clock: MonotonicClock,
+) -> tuple[dict[str, Driver], float]:
+    """A serial driver per robot, on ``ports`` or on a fresh emulator (closed by ``stack``),
+    and the hardware's speed limit [m/s]."""
+    import tempfile
+    from collections import Counter
+    from pathlib import Path
+
+    from cohesive.agent.serial_driver import LinkConfig, SerialDriver
+    from cohesive.twin.emulation.emulator import Emulator
+
+    max_speed = scenario.hardware.max_speed
+    if args.emulate:
+        links = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="cohesive-")))
+        emulator = stack.enter_context(
+            Emulator(scenario, scenario.robot_ids, links, rig, args.seed)
+        )
+        ports = {rid: str(path) for rid, path in emulator.ports.items()}
+        max_speed = (rig.hardware if rig and rig.hardware else scenario.hardware).max_speed
+    drivers: dict[str, Driver] = {}
+    for robot in scenario.robots:
+        gain = robot.force_sign * robot.force_scale
+        link = LinkConfig(ports[robot.id], force_gain=gain, report_timeout=scenario.dt)
+        drivers[robot.id] = stack.enter_context(SerialDriver(link, clock, Counter()))
+    return drivers, max_speed
+
+
+def _rows(
+    scenario: Scenario, estimated: dict[frozenset[str], float], rig: Rig | None, emulated: bool
+) -> list[dict[str, Any]]:
+    """One row per spring: estimated and believed k [N/m]; emulated, the rig's and the error."""
+    true = {frozenset(s.between): s.stiffness for s in (rig.springs if rig else [])}
+    rows: list[dict[str, Any]] = []
+    for spring in scenario.springs:
+        pair = frozenset(spring.between)
+        row: dict[str, Any] = {
+            "between": list(spring.between),
+            "estimated_n_m": estimated[pair],
+            "scenario_n_m": spring.stiffness,
+        }
+        if emulated:
+            actual = true.get(pair, spring.stiffness)
+            row["rig_n_m"] = actual
+            row["error_pct"] = 100.0 * (estimated[pair] - actual) / actual
+        rows.append(row)
+    return rows
+
+
 def _dsr_settling_time(scenario: Scenario, network: Network) -> float:
+    """The settling time [s] of the scenario's own DSR gains, the target to keep."""
     from cohesive.protocols.errors import UserError
     from cohesive.twin.design import dsr_settling_time
 
@@ -172,6 +232,7 @@ def _dsr_settling_time(scenario: Scenario, network: Network) -> float:
 def _calibrated(
     scenario: Scenario, estimated: dict[frozenset[str], float], settling: float
 ) -> tuple[Scenario, Gains]:
+    """The scenario with the estimated stiffnesses and gains designed for them."""
     import msgspec
 
     from cohesive.protocols.scenario import Spring
@@ -191,39 +252,19 @@ def _calibrated(
 
 
 def _write(scenario: Scenario, path: str, source: str, settling: float) -> None:
-    import msgspec
-    import tomli_w
-
+    """The calibrated scenario file, with a header saying where it comes from."""
     from cohesive.protocols.errors import UserError
-    from cohesive.protocols.hardware import Hardware
-    from cohesive.protocols.scenario import Workspace
+    from cohesive.twin.scenario_toml import scenario_toml
 
-    data = _without_nones(msgspec.to_builtins(scenario))
-    if scenario.hardware == Hardware():
-        del data["hardware"]
-    if scenario.workspace == Workspace():
-        del data["workspace"]
-    for robot in data["robots"]:
-        if robot.get("force_sign") == 1 and robot.get("force_scale") == 1.0:
-            del robot["force_sign"], robot["force_scale"]
     header = (
         f"# Calibrated by `cohesive calibrate` from {source}: spring stiffnesses measured [N/m],\n"
         f"# gains designed for a settling time of {settling:.4g} s. SI units.\n"
     )
     try:
         with open(path, "w", encoding="utf-8") as handle:
-            handle.write(header + tomli_w.dumps(data))
+            handle.write(header + scenario_toml(scenario))
     except OSError as exc:
         raise UserError(f"--out {path}: cannot write ({exc.strerror})") from None
-
-
-def _without_nones(value: Any) -> Any:
-    """TOML has no null: unset optional fields are left out."""
-    if isinstance(value, dict):
-        return {k: _without_nones(v) for k, v in value.items() if v is not None}
-    if isinstance(value, list):
-        return [_without_nones(v) for v in value]
-    return value
 
 
 def _table(rows: list[dict[str, Any]], emulated: bool) -> str:

@@ -24,20 +24,21 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
 
+from cohesive.cli.flags import LAW_KINDS, positive
 from cohesive.protocols.session import NetworkOptions, add_network_arguments
-from cohesive.twin.commands.flags import positive
+from cohesive.twin.commands.shipped import SHIPPED, scenario_path
+from cohesive.twin.commands.terminal import announcer, status_line
 
 if TYPE_CHECKING:
     from cohesive.twin.launcher import Plan
 
-LAWS = ("baseline", "dsr")
 DURATION = 30.0
 """Seconds of each law's trial: the source covers most of its 0.5 m step by then."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cohesive demo``."""
-    parser.add_argument("--scenario", metavar="FILE", help="default: the shipped paper.toml")
+    parser.add_argument("--scenario", metavar="FILE", help=f"scenario (default: {SHIPPED})")
     parser.add_argument(
         "--duration",
         type=positive,
@@ -70,27 +71,21 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     from cohesive.agent.process import interrupt_on_sigterm
     from cohesive.protocols.errors import UserError
     from cohesive.protocols.session import network_options, open_session
-    from cohesive.twin.commands.paper import scenario_path
-    from cohesive.twin.commands.up import status_line
     from cohesive.twin.launcher import LaunchError, Plan, hold_open, start_viewer
     from cohesive.twin.law_check import load_network
 
-    if args.duration <= 0:
-        raise UserError(f"--duration: {args.duration:g} s; give a positive number of seconds")
     path = str(scenario_path(args.scenario))
     scenario, _ = load_network(path)
     folder = Path(args.out or f"cohesive-demo-{time.strftime('%Y%m%d-%H%M%S')}")
-    recordings = {kind: folder / f"{kind}.mcap" for kind in LAWS}
+    recordings = {kind: folder / f"{kind}.mcap" for kind in LAW_KINDS}
     taken = [str(p) for p in recordings.values() if p.exists()]
     if taken:
         raise UserError(f"--out: {', '.join(taken)} exists; choose another folder")
     folder.mkdir(parents=True, exist_ok=True)
     options = network_options(args).for_router()
     endpoint = options.listen[0]
-    progress = status_line(sys.stderr.isatty())
-
-    def announce(line: str) -> None:
-        print(line, file=sys.stderr, flush=True)
+    tty = sys.stderr.isatty()
+    progress, announce = status_line(tty), announcer(tty)
 
     def plan_for(kind: str) -> Plan:
         return Plan(
@@ -150,9 +145,9 @@ def _trials(
     """Both laws' trials on the demo's router; 1 (after saying why) when one fails."""
     from cohesive.twin.launcher import Launcher, LaunchError
 
-    for number, kind in enumerate(LAWS, 1):
+    for number, kind in enumerate(LAW_KINDS, 1):
         plan = plan_for(kind)
-        announce(f"trial {number}/{len(LAWS)}: {kind}, {plan.duration:g} s in real time")
+        announce(f"trial {number}/{len(LAW_KINDS)}: {kind}, {plan.duration:g} s in real time")
         launcher = Launcher(plan, options, progress, router=endpoint, announce=announce)
         try:
             launcher.run()

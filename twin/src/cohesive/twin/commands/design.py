@@ -22,15 +22,18 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO
 
-from cohesive.twin.commands.flags import positive, whole
+from cohesive.cli.flags import add_json_argument, add_scenario_argument, positive, whole
 
 if TYPE_CHECKING:
+    from cohesive.protocols.scenario import Scenario
+    from cohesive.twin.design import Design
+    from cohesive.twin.network import Network
     from cohesive.twin.simulate import Progress
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cohesive design``."""
-    parser.add_argument("scenario", metavar="SCENARIO", help="scenario file (TOML)")
+    add_scenario_argument(parser)
     parser.add_argument(
         "--settling-time",
         type=positive,
@@ -51,7 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="D",
         help="steps by which force readings lag the positions [steps] (default: 0)",
     )
-    parser.add_argument("--json", action="store_true", help="print one JSON object (default: off)")
+    add_json_argument(parser)
     parser.add_argument(
         "--plot",
         metavar="FILE",
@@ -63,45 +66,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace, out: TextIO) -> int:
     """Run ``cohesive design``; returns the exit code."""
     from cohesive.protocols.scenario import load_scenario
-    from cohesive.twin.design import DesignError, TrajectoryRun, design
     from cohesive.twin.network import Network
 
     if args.plot:
         _check_plot_path(args.plot)
     scenario = load_scenario(args.scenario)
     network = Network.from_scenario(scenario)
-    trajectory, dt = scenario.trajectory, scenario.dt
-    progress = _ProgressLine() if sys.stderr.isatty() else None
-    try:
-        result = design(
-            network,
-            dt,
-            args.settling_time,
-            stale_steps=args.sensing_delay,
-            trajectory=TrajectoryRun(
-                trajectory,
-                f"{args.scenario}: trajectory.duration = {trajectory.duration:g} s at "
-                f"dt = {dt:g} s",
-            ),
-            progress=progress,
-        )
-    finally:
-        if progress is not None:
-            progress.finish()
-    if args.v_max is not None:
-        for law, speed in (
-            ("baseline", result.trajectory_speed_baseline),
-            ("DSR", result.trajectory_speed_dsr),
-        ):
-            if speed is not None and speed > args.v_max:
-                raise DesignError(
-                    f"--v-max: the {law} law reaches {speed:.4g} m/s on {args.scenario}'s "
-                    f"trajectory, above {args.v_max:g} m/s; allow a longer --settling-time"
-                )
+    result = _design(args, scenario, network)
+    _check_speed_limit(result, args)
     if args.plot:
         from cohesive.twin.design_plot import plot_gains_against_settling_time
 
-        plot_gains_against_settling_time(network, dt, args.settling_time, args.plot)
+        plot_gains_against_settling_time(network, scenario.dt, args.settling_time, args.plot)
     if args.json:
         json.dump(result.to_json(), out)
         out.write("\n")
@@ -110,6 +86,45 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         if args.plot:
             out.write(f"plot written to {args.plot}\n")
     return 0
+
+
+def _design(args: argparse.Namespace, scenario: Scenario, network: Network) -> Design:
+    """The design for --settling-time and --sensing-delay, tried on the scenario's trajectory;
+    a status line on a terminal while it simulates."""
+    from cohesive.twin.design import TrajectoryRun, design
+
+    trajectory, dt = scenario.trajectory, scenario.dt
+    where = f"{args.scenario}: trajectory.duration = {trajectory.duration:g} s at dt = {dt:g} s"
+    progress = _ProgressLine() if sys.stderr.isatty() else None
+    try:
+        return design(
+            network,
+            dt,
+            args.settling_time,
+            stale_steps=args.sensing_delay,
+            trajectory=TrajectoryRun(trajectory, where),
+            progress=progress,
+        )
+    finally:
+        if progress is not None:
+            progress.finish()
+
+
+def _check_speed_limit(result: Design, args: argparse.Namespace) -> None:
+    """Refuse a design whose trajectory speed exceeds --v-max."""
+    from cohesive.twin.design import DesignError
+
+    if args.v_max is None:
+        return
+    for law, speed in (
+        ("baseline", result.trajectory_speed_baseline),
+        ("DSR", result.trajectory_speed_dsr),
+    ):
+        if speed is not None and speed > args.v_max:
+            raise DesignError(
+                f"--v-max: the {law} law reaches {speed:.4g} m/s on {args.scenario}'s "
+                f"trajectory, above {args.v_max:g} m/s; allow a longer --settling-time"
+            )
 
 
 def _check_plot_path(path: str) -> None:

@@ -20,18 +20,14 @@ import tempfile
 from pathlib import Path
 from typing import TextIO
 
-from cohesive.twin.commands.flags import folder_to_fill
+from cohesive.cli.flags import add_scenario_argument, folder_to_fill
+from cohesive.twin.commands.robot_lists import add_robot_list_argument, robot_ids
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cohesive emulate``."""
-    parser.add_argument("scenario", metavar="SCENARIO", help="scenario file (TOML)")
-    parser.add_argument(
-        "--robots",
-        default="all",
-        metavar="all|ID,ID…",
-        help="robots the emulator plays (default: all)",
-    )
+    add_scenario_argument(parser)
+    add_robot_list_argument(parser, "--robots", "robots the emulator plays", "all")
     parser.add_argument(
         "--rig",
         metavar="RIG.toml",
@@ -54,11 +50,10 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     from cohesive.agent.process import stop_on_signals
     from cohesive.protocols.hardware import load_rig
     from cohesive.protocols.scenario import load_scenario
-    from cohesive.twin.commands.twin import parse_ids
     from cohesive.twin.emulation.emulator import Emulator
 
     scenario = load_scenario(args.scenario)
-    robots = parse_ids(args.robots, scenario.robot_ids, "--robots")
+    robots = robot_ids(args.robots, scenario.robot_ids, "--robots")
     pairs = {frozenset(spring.between) for spring in scenario.springs}
     rig = load_rig(args.rig, pairs) if args.rig else None
     with tempfile.TemporaryDirectory(prefix="cohesive-ports-") as default_links:

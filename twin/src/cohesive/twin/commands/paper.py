@@ -28,13 +28,15 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO
 
+from cohesive.cli.flags import add_json_argument
+from cohesive.twin.commands.shipped import SHIPPED, scenario_path
+
 if TYPE_CHECKING:
     from cohesive.twin.paper import Study
 
 Target = Callable[[str], str]
 """Maps a file name to its path in --out DIR, noting it as written."""
 
-SHIPPED = "scenarios/paper.toml"
 GAIN_POINTS = 15
 """Settling times in the design sweep (Fig. 2, Fig. 3b)."""
 CUTOFF_POINTS = 15
@@ -47,19 +49,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cohesive paper``."""
     parser.add_argument("--out", required=True, metavar="DIR", help="folder for figures, table")
     parser.add_argument("--scenario", metavar="FILE", help=f"scenario (default: {SHIPPED})")
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
-
-
-def scenario_path(given: str | None) -> Path:
-    """``given``, or the shipped paper scenario; UserError when that cannot be found."""
-    from cohesive.protocols.errors import UserError
-
-    if given is not None:
-        return Path(given)
-    for candidate in (Path(SHIPPED), Path(__file__).resolve().parents[5] / SHIPPED):
-        if candidate.is_file():
-            return candidate
-    raise UserError(f"--scenario: {SHIPPED} is not here nor in the source tree; give a FILE")
+    add_json_argument(parser)
 
 
 def _stage(text: str) -> None:

@@ -18,7 +18,13 @@ import json
 import sys
 from typing import TYPE_CHECKING, TextIO
 
-from cohesive.twin.commands.flags import positive
+from cohesive.cli.flags import (
+    add_duration_argument,
+    add_json_argument,
+    add_law_argument,
+    add_scenario_argument,
+    positive,
+)
 from cohesive.twin.table import text_table
 
 if TYPE_CHECKING:
@@ -32,21 +38,15 @@ LAW_NAMES = {"baseline": "baseline (Eq. 1)", "dsr": "cohesive DSR (Eq. 14)"}
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cohesive sim``."""
-    parser.add_argument("scenario", metavar="SCENARIO", help="scenario file (TOML)")
-    parser.add_argument(
-        "--law", choices=["baseline", "dsr"], help="law to run (default: the scenario's law.kind)"
-    )
-    parser.add_argument(
-        "--duration",
-        type=positive,
-        metavar="S",
-        help="seconds to simulate [s] (default: the scenario's trajectory.duration); runs "
-        "needing more than a day of computing are refused",
+    add_scenario_argument(parser)
+    add_law_argument(parser)
+    add_duration_argument(
+        parser, "seconds to simulate", "; runs needing more than a day of computing are refused"
     )
     parser.add_argument(
         "--compare", action="store_true", help="run both laws, show reductions (default: off)"
     )
-    parser.add_argument("--json", action="store_true", help="print one JSON object (default: off)")
+    add_json_argument(parser)
     parser.add_argument(
         "--alpha", type=positive, metavar="A", help="α [1/s] (default: the scenario's law.alpha)"
     )

@@ -11,6 +11,7 @@ import argparse
 from typing import TextIO
 
 from cohesive.protocols.session import add_network_arguments
+from cohesive.twin.commands.fleet_command import send_and_report
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -21,6 +22,5 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace, out: TextIO) -> int:
     """Send stop; returns the exit code."""
     from cohesive.protocols.messages import Command
-    from cohesive.twin.commands.goal import send_and_report
 
     return send_and_report(args, Command(kind="stop"), out)

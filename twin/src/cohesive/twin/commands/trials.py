@@ -14,113 +14,166 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from typing import Any, TextIO
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, TextIO
 
+from cohesive.cli.flags import (
+    LAW_KINDS,
+    add_duration_argument,
+    add_json_argument,
+    add_scenario_argument,
+    whole,
+)
 from cohesive.protocols.session import add_network_arguments
-from cohesive.twin.commands.flags import positive, whole
 from cohesive.twin.commands.lines import id_list, plural
+from cohesive.twin.commands.robot_lists import add_robot_list_argument, robot_ids
+from cohesive.twin.commands.terminal import status_line
 from cohesive.twin.table import pad
 
-LAWS = ("baseline", "dsr")
+if TYPE_CHECKING:
+    from cohesive.protocols.scenario import Scenario
+    from cohesive.protocols.session import NetworkOptions
+
+METRICS = ("max_deformation_m", "max_force_n")
+"""What each trial contributes to the table: D̄ [m] and f̄ [N]."""
+Results = dict[str, dict[str, list[float]]]
+"""law kind → metric → one value per repetition."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cohesive trials``."""
-    parser.add_argument("scenario", metavar="SCENARIO", help="scenario file (TOML)")
-    parser.add_argument(
-        "--emulate",
-        default="all",
-        metavar="all|ID,ID…",
-        help="robots on the hardware emulator; the others are soft agents (default: all)",
+    add_scenario_argument(parser)
+    add_robot_list_argument(
+        parser, "--emulate", "robots on the hardware emulator; the others are soft agents", "all"
     )
     parser.add_argument(
         "--repeat", type=whole, default=3, metavar="N", help="trials per law (default: 3)"
     )
-    parser.add_argument(
-        "--duration",
-        type=positive,
-        metavar="S",
-        help="length of each trial [s] (default: the scenario's trajectory.duration)",
-    )
+    add_duration_argument(parser, "length of each trial")
     parser.add_argument(
         "--rig", metavar="RIG.toml", help="the emulator's true rig (default: the scenario's)"
     )
     parser.add_argument(
         "--seed", type=int, default=1, help="sensor-noise seed of the first repetition (default: 1)"
     )
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    add_json_argument(parser)
     add_network_arguments(parser)
 
 
-def _spread(values: list[float]) -> dict[str, Any]:
-    """Mean and sample standard deviation (None for a single value: no spread to measure)."""
-    import numpy as np
+@dataclass(frozen=True)
+class _Series:
+    """The trials to run: every law on the same emulated robots, one seed per repetition."""
 
-    std = float(np.std(values, ddof=1)) if len(values) > 1 else None
-    return {"mean": float(np.mean(values)), "std": std, "values": values}
+    args: argparse.Namespace
+    scenario: Scenario
+    emulate: list[str]
+    duration: float
+    """Each trial's length [s]."""
+
+    @property
+    def seeds(self) -> list[int]:
+        """The noise seed of each repetition."""
+        return [self.args.seed + k for k in range(self.args.repeat)]
 
 
 def run(args: argparse.Namespace, out: TextIO) -> int:
     """Run ``cohesive trials``; returns the exit code."""
-    from cohesive.agent.gains import check_law, file_origins
-    from cohesive.agent.process import interrupt_on_sigterm
-    from cohesive.protocols.errors import UserError
     from cohesive.protocols.session import network_options
-    from cohesive.twin.commands.twin import parse_ids
-    from cohesive.twin.commands.up import status_line
-    from cohesive.twin.launcher import Launcher, LaunchError, Plan
+
+    series = _series(args)
+    results = _run_all(series, network_options(args), status_line(sys.stderr.isatty()))
+    if results is None:
+        return 1
+    summary = _summary(series, results)
+    if args.json:
+        json.dump(summary, out)
+        out.write("\n")
+    else:
+        out.write(_table(summary))
+    return 0
+
+
+def _series(args: argparse.Namespace) -> _Series:
+    """The trials the flags ask for, checked: both laws must be valid for the scenario."""
+    from cohesive.agent.gains import check_law, file_origins
+    from cohesive.protocols.errors import UserError
     from cohesive.twin.law_check import load_network
 
     if args.repeat < 1:
         raise UserError("--repeat: give at least 1 trial per law")
     scenario, network = load_network(args.scenario)
-    for kind in LAWS:
+    for kind in LAW_KINDS:
         check_law(
             scenario.law, network.spectrum.modes(), scenario.dt, file_origins(args.scenario), kind
         )
-    emulate = parse_ids(args.emulate, scenario.robot_ids, "--emulate")
-    options = network_options(args)
-    duration = args.duration or scenario.trajectory.duration
-    progress = status_line(sys.stderr.isatty())
-    results: dict[str, dict[str, list[float]]] = {
-        kind: {"max_deformation_m": [], "max_force_n": []} for kind in LAWS
-    }
-    total = args.repeat * len(LAWS)
-    for repetition in range(args.repeat):
-        seed = args.seed + repetition
-        for kind in LAWS:
-            number = repetition * len(LAWS) + LAWS.index(kind) + 1
+    emulate = robot_ids(args.emulate, scenario.robot_ids, "--emulate")
+    return _Series(args, scenario, emulate, args.duration or scenario.trajectory.duration)
+
+
+def _run_all(
+    series: _Series, options: NetworkOptions, progress: Callable[[str], None]
+) -> Results | None:
+    """Every trial in turn, D̄ and f̄ of each; None when one fails (after saying why)."""
+    from cohesive.twin.launcher import LaunchError
+
+    results: Results = {kind: {name: [] for name in METRICS} for kind in LAW_KINDS}
+    total = len(series.seeds) * len(LAW_KINDS)
+    for repetition, seed in enumerate(series.seeds):
+        for index, kind in enumerate(LAW_KINDS):
+            number = repetition * len(LAW_KINDS) + index + 1
             print(f"trial {number}/{total}: {kind}, seed {seed}", file=sys.stderr, flush=True)
-            plan = Plan(
-                scenario_path=args.scenario,
-                scenario=scenario,
-                agents=list(scenario.robot_ids),
-                clock="realtime",
-                law=kind,
-                duration=duration,
-                emulate=emulate,
-                seed=seed,
-                rig=args.rig,
-            )
-            launcher = Launcher(plan, options, progress)
             try:
-                with interrupt_on_sigterm():
-                    metrics = launcher.run()
+                found = _one_trial(series, kind, seed, options, progress)
             except LaunchError as exc:
                 print(f"\ncohesive trials: error: trial {number} ({kind}): {exc}", file=sys.stderr)
-                return 1
-            finally:
-                launcher.close()
-            results[kind]["max_deformation_m"].append(float(metrics.deformation.max()))
-            results[kind]["max_force_n"].append(float(metrics.largest_force.max()))
+                return None
+            for name, value in zip(METRICS, found, strict=True):
+                results[kind][name].append(value)
+    return results
+
+
+def _one_trial(
+    series: _Series,
+    kind: str,
+    seed: int,
+    options: NetworkOptions,
+    progress: Callable[[str], None],
+) -> tuple[float, float]:
+    """(D̄ [m], f̄ [N]) of one real-time trial on a fresh emulator; LaunchError says why not."""
+    from cohesive.agent.process import interrupt_on_sigterm
+    from cohesive.twin.launcher import Launcher, Plan
+
+    plan = Plan(
+        scenario_path=series.args.scenario,
+        scenario=series.scenario,
+        agents=list(series.scenario.robot_ids),
+        clock="realtime",
+        law=kind,
+        duration=series.duration,
+        emulate=series.emulate,
+        seed=seed,
+        rig=series.args.rig,
+    )
+    launcher = Launcher(plan, options, progress)
+    try:
+        with interrupt_on_sigterm():
+            metrics = launcher.run()
+    finally:
+        launcher.close()
+    return float(metrics.deformation.max()), float(metrics.largest_force.max())
+
+
+def _summary(series: _Series, results: Results) -> dict[str, Any]:
+    """The JSON object of ``cohesive trials --json``: spreads per law and of the reductions."""
     summary: dict[str, Any] = {
-        "scenario": scenario.name,
-        "repeat": args.repeat,
-        "duration_s": duration,
-        "emulate": emulate,
-        "seeds": [args.seed + k for k in range(args.repeat)],
+        "scenario": series.scenario.name,
+        "repeat": series.args.repeat,
+        "duration_s": series.duration,
+        "emulate": series.emulate,
+        "seeds": series.seeds,
     }
-    for kind in LAWS:
+    for kind in LAW_KINDS:
         summary[kind] = {name: _spread(values) for name, values in results[kind].items()}
     summary["reduction_pct"] = {
         name: _spread(
@@ -129,14 +182,17 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
                 for base, dsr in zip(results["baseline"][name], results["dsr"][name], strict=True)
             ]
         )
-        for name in ("max_deformation_m", "max_force_n")
+        for name in METRICS
     }
-    if args.json:
-        json.dump(summary, out)
-        out.write("\n")
-    else:
-        out.write(_table(summary))
-    return 0
+    return summary
+
+
+def _spread(values: list[float]) -> dict[str, Any]:
+    """Mean and sample standard deviation (None for a single value: no spread to measure)."""
+    import numpy as np
+
+    std = float(np.std(values, ddof=1)) if len(values) > 1 else None
+    return {"mean": float(np.mean(values)), "std": std, "values": values}
 
 
 def _table(summary: dict[str, Any]) -> str:

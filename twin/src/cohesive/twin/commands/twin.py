@@ -16,10 +16,15 @@ import argparse
 import sys
 from typing import TextIO
 
-from cohesive.agent.commands.agent import add_trial_arguments
+from cohesive.cli.flags import (
+    add_duration_argument,
+    add_scenario_argument,
+    add_trial_arguments,
+    positive,
+)
 from cohesive.protocols.session import add_network_arguments
-from cohesive.twin.commands.flags import positive
 from cohesive.twin.commands.lines import id_list
+from cohesive.twin.commands.robot_lists import add_robot_list_argument, robot_ids
 
 DISCOVERY = 1.0
 """Without --agents, seconds spent listening for agents' tokens before the trial starts."""
@@ -27,27 +32,19 @@ DISCOVERY = 1.0
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cohesive twin``."""
-    parser.add_argument("scenario", metavar="SCENARIO", help="scenario file (TOML)")
-    parser.add_argument(
-        "--agents",
-        metavar="IDS",
-        help="robots run by agents: ID,ID… or none (default: those alive after 1 s)",
+    add_scenario_argument(parser)
+    add_robot_list_argument(
+        parser, "--agents", "robots run by agents", None, f"those alive after {DISCOVERY:g} s"
     )
-    parser.add_argument(
+    add_robot_list_argument(
+        parser,
         "--hardware",
-        metavar="IDS",
-        default="none",
-        help="agents that are hardware robots: ID,ID… or none; their springs to each other are "
-        "measured, and the twin emulates only springs to the others (coupling force) "
-        "(default: none)",
+        "agents that are hardware robots; their springs to each other are measured, and the "
+        "twin emulates only springs to the others (coupling force)",
+        "none",
     )
     add_trial_arguments(parser)
-    parser.add_argument(
-        "--duration",
-        type=positive,
-        metavar="S",
-        help="trial length [s] (default: the scenario's trajectory.duration)",
-    )
+    add_duration_argument(parser, "trial length")
     parser.add_argument(
         "--timeout",
         type=positive,
@@ -57,24 +54,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "(default: 10)",
     )
     add_network_arguments(parser)
-
-
-def parse_ids(value: str, known: list[str], flag: str) -> list[str]:
-    """IDS as a list: "all", "none" or ID,ID…, each a robot of the scenario."""
-    from cohesive.protocols.errors import UserError
-
-    if value == "all":
-        return list(known)
-    if value == "none":
-        return []
-    ids = [part.strip() for part in value.split(",") if part.strip()]
-    unknown = [rid for rid in ids if rid not in known]
-    if unknown or not ids:
-        raise UserError(
-            f"{flag}: {', '.join(unknown) or repr(value)} not in the scenario; allowed: all, "
-            f"none or ids from {', '.join(known)}"
-        )
-    return ids
 
 
 def run(args: argparse.Namespace, out: TextIO) -> int:
@@ -107,9 +86,9 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             alive = {keys.robot_of(str(r.ok.key_expr)) for r in replies if r.ok is not None}
             agents = [rid for rid in scenario.robot_ids if rid in alive]
         else:
-            agents = parse_ids(args.agents, scenario.robot_ids, "--agents")
+            agents = robot_ids(args.agents, scenario.robot_ids, "--agents")
         virtual = [rid for rid in scenario.robot_ids if rid not in agents]
-        hardware = parse_ids(args.hardware, agents, "--hardware") if agents else []
+        hardware = robot_ids(args.hardware, agents, "--hardware") if agents else []
         clock = MonotonicClock()
         with TwinNode(session, options.fleet, virtual, clock, args.clock == "lockstep") as node:
             twin = Twin(scenario, network, law, agents, node, clock, steps, hardware)

@@ -31,57 +31,59 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, TextIO
 
+from cohesive.cli.flags import (
+    add_clock_argument,
+    add_duration_argument,
+    add_json_argument,
+    add_law_argument,
+    add_scenario_argument,
+    output_file,
+)
 from cohesive.protocols.scenario import Scenario
 from cohesive.protocols.session import add_network_arguments
-from cohesive.twin.commands.flags import output_file, positive
 from cohesive.twin.commands.lines import id_list
+from cohesive.twin.commands.robot_lists import add_robot_list_argument, robot_ids, serial_ports
+from cohesive.twin.commands.terminal import announcer, status_line
 
 if TYPE_CHECKING:
-    from cohesive.twin.launcher import Launcher, Plan, TrialStoppedError
+    from cohesive.twin.launcher import Launcher, Plan, TrialStoppedError, Viewing
     from cohesive.twin.metrics import TrialMetrics
 
 EXIT_FAILED = 1
 """The trial failed: the line says which robot or process, and why."""
 EXIT_STOPPED = 4
 """A stop command (cohesive stop) or a signal to the twin ended the trial early."""
+CLOCK_HELP = (
+    "realtime: every process on its own clock, the trial lasts --duration; lockstep: the twin "
+    "is the clock, as fast as the processes go, equal to cohesive sim (default: realtime)"
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cohesive up``."""
-    parser.add_argument("scenario", metavar="SCENARIO", help="scenario file (TOML)")
-    parser.add_argument(
-        "--agents",
-        default="all",
-        metavar="all|none|ID,ID…",
-        help="robots run as agent processes; the twin simulates the rest (default: all)",
+    add_scenario_argument(parser)
+    add_robot_list_argument(
+        parser, "--agents", "robots run as agent processes; the twin simulates the rest", "all"
     )
-    parser.add_argument(
-        "--clock",
-        choices=["lockstep", "realtime"],
-        default="realtime",
-        help="realtime: every process on its own clock, the trial lasts --duration; lockstep: "
-        "the twin is the clock, as fast as the processes go, equal to cohesive sim "
-        "(default: realtime)",
-    )
-    parser.add_argument(
-        "--law", choices=["baseline", "dsr"], help="the law to run (default: the scenario's)"
-    )
-    parser.add_argument(
-        "--duration",
-        type=positive,
-        metavar="S",
-        help="trial length [s] (default: the scenario's trajectory.duration)",
-    )
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    add_clock_argument(parser, CLOCK_HELP)
+    add_law_argument(parser)
+    add_duration_argument(parser, "trial length")
+    add_json_argument(parser)
     parser.add_argument(
         "--record",
         type=output_file(".mcap"),
         metavar="FILE.mcap",
-        help="record every message of the trial (cohesive record)",
+        help="record every message of the trial (cohesive record) (default: no recording)",
     )
+    _add_view_arguments(parser)
+    _add_hardware_arguments(parser)
+    add_network_arguments(parser)
+
+
+def _add_view_arguments(parser: argparse.ArgumentParser) -> None:
+    """--view [PORT] and --view-exit."""
     parser.add_argument(
         "--view",
         nargs="?",
@@ -96,21 +98,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="end the viewer with the trial (default: it stays open until Ctrl-C)",
     )
-    add_hardware_arguments(parser)
-    add_network_arguments(parser)
 
 
-def add_hardware_arguments(parser: argparse.ArgumentParser) -> None:
-    """Flags that put robots on hardware (``up`` and ``trials``)."""
-    parser.add_argument(
-        "--emulate", metavar="all|ID,ID…", help="robots on the hardware emulator (serial ptys)"
+def _add_hardware_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags that put robots on hardware."""
+    add_robot_list_argument(
+        parser, "--emulate", "robots on the hardware emulator (serial ptys)", None, "none"
     )
     parser.add_argument(
         "--serial",
         action="append",
         default=[],
         metavar="ID=PORT",
-        help="a robot on a real serial port (repeat per robot)",
+        help="a robot on a real serial port, repeated per robot (default: none)",
     )
     parser.add_argument(
         "--rig",
@@ -122,68 +122,40 @@ def add_hardware_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def status_line(tty: bool) -> Callable[[str], None]:
-    """A progress callback that rewrites one line of stderr on a terminal, silent otherwise."""
-
-    def progress(text: str) -> None:
-        if tty:
-            print(f"\r{text:60}", end="", file=sys.stderr, flush=True)
-
-    return progress
-
-
-def parse_serial(values: list[str], known: list[str]) -> dict[str, str]:
-    """--serial ID=PORT flags as robot id → port."""
-    from cohesive.protocols.errors import UserError
-
-    ports: dict[str, str] = {}
-    for value in values:
-        robot_id, _, port = value.partition("=")
-        if robot_id not in known or not port:
-            raise UserError(f"--serial: {value!r} is not ID=PORT with ID one of {', '.join(known)}")
-        ports[robot_id] = port
-    return ports
-
-
-def hardware_plan(args: argparse.Namespace, scenario: Scenario) -> tuple[dict[str, str], list[str]]:
-    """(serial ports, emulated robots) from the flags, checked."""
-    from cohesive.protocols.errors import UserError
-    from cohesive.twin.commands.twin import parse_ids
-
-    known = scenario.robot_ids
-    serial = parse_serial(args.serial, known)
-    emulate = parse_ids(args.emulate, known, "--emulate") if args.emulate else []
-    both = sorted(set(serial) & set(emulate))
-    if both:
-        raise UserError(f"--serial and --emulate both name {', '.join(both)}; give each once")
-    if (serial or emulate) and args.clock == "lockstep":
-        raise UserError("hardware robots run in real time; drop --clock lockstep")
-    if (args.rig or args.seed is not None) and not emulate:
-        raise UserError("--rig and --seed are for --emulate")
-    return serial, emulate
-
-
 def run(args: argparse.Namespace, out: TextIO) -> int:
     """Run ``cohesive up``; returns the exit code."""
-    from cohesive.agent.gains import check_law, file_origins
     from cohesive.agent.process import interrupt_on_sigterm
-    from cohesive.protocols.errors import UserError
     from cohesive.protocols.session import network_options
-    from cohesive.twin.commands.twin import parse_ids
-    from cohesive.twin.launcher import Launcher, Plan, Viewing
+    from cohesive.twin.launcher import Launcher
+
+    tty = sys.stderr.isatty()
+    plan = _plan(args)
+    launcher = Launcher(plan, network_options(args), status_line(tty), announce=announcer(tty))
+    with interrupt_on_sigterm():
+        try:
+            code = _trial(launcher, args, out, tty)
+            out.flush()
+            launcher.hold_viewer()
+            return code
+        finally:
+            launcher.end_viewer()
+
+
+def _plan(args: argparse.Namespace) -> Plan:
+    """The trial the flags ask for, checked: the scenario, its law and where each robot runs."""
+    from cohesive.agent.gains import check_law, file_origins
+    from cohesive.twin.launcher import Plan
     from cohesive.twin.law_check import load_network
 
-    if args.view_exit and args.view is None:
-        raise UserError("--view-exit: it ends the viewer of --view; give --view too")
+    viewing = _viewing(args)
     scenario, network = load_network(args.scenario)
     law = check_law(
         scenario.law, network.spectrum.modes(), scenario.dt, file_origins(args.scenario), args.law
     )
-    serial, emulate = hardware_plan(args, scenario)
-    agents = (
-        set(parse_ids(args.agents, scenario.robot_ids, "--agents")) | set(serial) | set(emulate)
-    )
-    plan = Plan(
+    serial, emulate = _hardware(args, scenario)
+    agents = set(robot_ids(args.agents, scenario.robot_ids, "--agents")) | set(serial)
+    agents |= set(emulate)
+    return Plan(
         scenario_path=args.scenario,
         scenario=scenario,
         agents=[rid for rid in scenario.robot_ids if rid in agents],
@@ -195,32 +167,43 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         seed=args.seed,
         rig=args.rig,
         record=args.record,
-        view=None
-        if args.view is None
-        else Viewing(None if args.view == "default" else args.view, args.view_exit),
+        view=viewing,
     )
-    tty = sys.stderr.isatty()
-    progress = status_line(tty)
 
-    def announce(line: str) -> None:
-        print(f"\r{line:60}" if tty else line, file=sys.stderr, flush=True)
 
-    launcher = Launcher(plan, network_options(args), progress, announce=announce)
-    with interrupt_on_sigterm():
-        try:
-            code = _trial(launcher, args, out, tty)
-            out.flush()
-            launcher.hold_viewer()
-            return code
-        finally:
-            launcher.end_viewer()
+def _viewing(args: argparse.Namespace) -> Viewing | None:
+    """The live viewer --view and --view-exit ask for; None without --view."""
+    from cohesive.protocols.errors import UserError
+    from cohesive.twin.launcher import Viewing
+
+    if args.view is None:
+        if args.view_exit:
+            raise UserError("--view-exit: it ends the viewer of --view; give --view too")
+        return None
+    return Viewing(None if args.view == "default" else args.view, args.view_exit)
+
+
+def _hardware(args: argparse.Namespace, scenario: Scenario) -> tuple[dict[str, str], list[str]]:
+    """(serial ports, emulated robots) from the flags, checked."""
+    from cohesive.protocols.errors import UserError
+
+    known = scenario.robot_ids
+    serial = serial_ports(args.serial, known)
+    emulate = robot_ids(args.emulate, known, "--emulate") if args.emulate else []
+    both = sorted(set(serial) & set(emulate))
+    if both:
+        raise UserError(f"--serial and --emulate both name {', '.join(both)}; give each once")
+    if (serial or emulate) and args.clock == "lockstep":
+        raise UserError("hardware robots run in real time; drop --clock lockstep")
+    if (args.rig or args.seed is not None) and not emulate:
+        raise UserError("--rig and --seed are for --emulate")
+    return serial, emulate
 
 
 def _trial(launcher: Launcher, args: argparse.Namespace, out: TextIO, tty: bool) -> int:
     """Run the trial and print its metrics; the exit code (EXIT_FAILED after saying why)."""
     from cohesive.twin.launcher import LaunchError, TrialStoppedError
 
-    plan, scenario = launcher.plan, launcher.plan.scenario
     stopped: TrialStoppedError | None = None
     try:
         metrics: TrialMetrics | None = launcher.run()
@@ -238,20 +221,37 @@ def _trial(launcher: Launcher, args: argparse.Namespace, out: TextIO, tty: bool)
     if tty:
         print(file=sys.stderr)
     if stopped is not None:
-        done = 0 if metrics is None else metrics.count - 1
-        print(
-            f"cohesive up: {stopped.reason} after {done} of {stopped.planned} steps"
-            + ("; the metrics below cover those" if metrics is not None else ""),
-            file=sys.stderr,
-        )
+        _say_stopped(stopped, metrics)
     if metrics is not None:
-        summary = _summary(plan, scenario, metrics, launcher, stopped)
-        if args.json:
-            json.dump(summary, out)
-            out.write("\n")
-        else:
-            out.write(_text(plan, scenario, metrics, summary))
+        _print_metrics(launcher, metrics, stopped, args.json, out)
     return 0 if stopped is None else EXIT_STOPPED
+
+
+def _say_stopped(stopped: TrialStoppedError, metrics: TrialMetrics | None) -> None:
+    """One line on stderr: why the trial ended early, and after how many steps."""
+    done = 0 if metrics is None else metrics.count - 1
+    print(
+        f"cohesive up: {stopped.reason} after {done} of {stopped.planned} steps"
+        + ("; the metrics below cover those" if metrics is not None else ""),
+        file=sys.stderr,
+    )
+
+
+def _print_metrics(
+    launcher: Launcher,
+    metrics: TrialMetrics,
+    stopped: TrialStoppedError | None,
+    as_json: bool,
+    out: TextIO,
+) -> None:
+    """The trial's metrics on ``out``: one JSON object, or text."""
+    plan = launcher.plan
+    summary = _summary(plan, plan.scenario, metrics, launcher, stopped)
+    if as_json:
+        json.dump(summary, out)
+        out.write("\n")
+    else:
+        out.write(_text(plan, plan.scenario, metrics, summary))
 
 
 def _summary(
