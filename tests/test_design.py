@@ -104,6 +104,21 @@ def test_design_keeps_the_dsr_unit_step_speed_below_the_baseline(net: RandomNetw
     assert 0 < gains.beta < 4 / (lambdas[-1] * (gains.alpha * 0.03 + 2))
 
 
+@pytest.mark.parametrize(("stiffness", "settling"), [(5.0, 1.0), (0.7, 10.25), (12.0, 3.0)])
+def test_one_robot_keeps_remark_2s_beta(stiffness: float, settling: float) -> None:
+    """A leader alone: Remark 2's β = 1/k̂ makes the DSR's fast root 0 and its slow one that of
+    the baseline, so both laws move alike (dense Eq. 4 and Eq. 13 runs agree) and nothing calls
+    for a lower β; a rounding difference between the two speeds once lowered it by 10 %."""
+    net = RandomNetwork(1, [], {0: stiffness})
+    gains = select_gains(Network.from_scenario(net.scenario(Law())), 0.03, settling)
+    assert gains.beta == pytest.approx(1.0 / stiffness, rel=1e-12)
+    k_mat, b_vec, _ = dense_matrices(1, [], {0: stiffness})
+    y_d = np.ones((int(2 * settling / 0.03) + 1, 1))
+    base = eq4_run(k_mat, b_vec, gains.gamma, y_d)
+    dsr = eq13_run(k_mat, b_vec, gains.alpha, gains.beta, 0.03, y_d)
+    assert _largest_step(dsr) == pytest.approx(_largest_step(base), rel=1e-9)
+
+
 def test_sensing_delay_design_tolerates_one_stale_step(cohesive: Callable[..., Outcome]) -> None:
     result = cohesive(
         "design", str(PAPER), "--settling-time", "10.25", "--sensing-delay", "1", "--json"

@@ -49,22 +49,48 @@ from cohesive.twin.step_speed import baseline_peak_speed, dsr_recurrence, peak_s
 Array = npt.NDArray[np.float64]
 
 SEARCH_RTOL = 1e-12
-"""Relative tolerance of the scalar searches on α and β: far below the 6 digits reported."""
+"""Relative tolerance of the root searches (brentq) on α and β. brentq accepts down to 4ε ≈
+8.9e-16; 1e-12 costs a few more evaluations than a loose tolerance and puts the designed
+settling time within ~1e-12 of the target, far below the 6 digits reported and the 1e-9 the
+tests hold it to. The bounded minimisation of ``fastest_alpha`` adds √ε|α| ≈ 1.5e-8 |α| of its
+own: a maximum is only ever located to about half the digits."""
 
 BETA_SEARCH_XTOL = 1e-3
-"""Tolerance, relative to the ceiling, of the search for some β that tolerates the delay."""
+"""Tolerance, relative to the ceiling, of the search for some β that tolerates the delay: it
+only has to land among the βs that work, brentq then finds the largest to ``SEARCH_RTOL``."""
 
 SLOWEST_DECAY_PER_STEP = 1e-14
 """Smallest decay per step 1 − ρ = 4δt/T accepted: a hundred times the rounding of one step in
 double precision (~1e-16), below which the simulated response no longer decays as designed
 (T ≤ 1.2e13 s, about 380 000 years, at δt = 0.03 s)."""
 
+SPEED_TIE_RTOL = 10.0 * SEARCH_RTOL
+"""The DSR's unit-step speed counts as not above the baseline's within this relative margin.
+Where the two laws coincide (one robot: Remark 2's β makes the DSR's fast root 0, leaving
+αδt = γλ) the speeds differ only by the error of α, ``SEARCH_RTOL`` (3e-13 at most over 400
+random one-robot designs); without the margin that rounding would lower β for nothing."""
+
 SPEED_REDUCTION = 0.9
 SPEED_REDUCTIONS = 60
-"""β is lowered in 10 % steps, at most 60 times (to 0.9⁶⁰ ≈ 0.2 % of Remark 2's value)."""
+"""If the DSR's unit-step speed is above the baseline's, β is lowered in 10 % steps, at most 60
+times (to 0.9⁶⁰ ≈ 0.2 % of Remark 2's value), α re-solved each time. A scan, not a root search:
+the speed is not known to be monotone in β, so nothing brackets a root, and each probe is a
+unit-step simulation. It ends sooner when α can no longer reach T (too small a β leaves the
+slowest mode a complex pair decaying by only βλ_min/2 per step): that DesignError names the
+limit. In 976 random designs (1 to 8 robots, T from 1.02× to 100× the fastest) the first β
+passed."""
 
 DELAY_SETTLING_SLACK = 1.01
-"""A delay-tolerant β may stretch the settling time by at most 1 %."""
+"""A delay-tolerant β may stretch the settling time by at most 1 %. Eq. 8's T is where the
+envelope ρ^m falls to e⁻⁴ ≈ 1.8 %; 1 % longer leaves e^(−4/1.01) ≈ 1.9 % at the target T, still
+inside the 2 % band (which allows up to 4/ln 50 ≈ 1.022)."""
+
+SWEEP_FASTEST_MARGIN = 1.02
+"""Fig. 2's sweep starts no faster than 2 % above the fastest baseline settling time, where γ
+reaches Remark 2's value: a display choice that keeps the first point off that edge."""
+
+SWEEP_SPAN = (0.3, 3.0)
+"""Fig. 2's sweep covers one decade of targets, 0.3× to 3× the chosen settling time."""
 
 
 class DesignError(UserError):
@@ -140,11 +166,12 @@ def fastest_alpha(beta: float, spectrum: Spectrum, dt: float) -> float:
 def dsr_alpha_for(settling: float, beta: float, spectrum: Spectrum, dt: float) -> float:
     """α [1/s] whose DSR settling time equals ``settling`` [s] for this β (Lemma 1 respected).
 
-    Below the fastest α (``fastest_alpha``) the settling time falls monotonically with α, so
-    brentq between it and a slower α. That slower α: every mode's root nearest 1 is at least
-    1 − 2αδt (w ≤ 2p/q in ``dsr_decay_rate``), so T(α) ≥ 2(1 − 2αδt)/α, which exceeds T at
-    α = 1/T whenever T > 4δt; halving covers the rest, and ends by α = 0 at the latest, where
-    nothing decays.
+    The decay rate r(α) rises with α up to the fastest α (``fastest_alpha``), so brentq between
+    it and a slower α where r is below the needed x = 4δt/T. That slower α, with u = αδt: a
+    mode with real roots has its root nearest 1 at w = 2p/(q + √(q² − 4p)) < 2u
+    (``dsr_decay_rate``), so its rate is below −ln(1 − 2u); a complex pair needs βλ < 4u and
+    decays by −½ ln(1 − βλ) < −½ ln(1 − 4u), the larger bound. u = −expm1(−x)/4 makes that
+    bound x/2: r is half the needed rate, a margin no rounding closes, for every T.
     """
     modes = spectrum.modes()
     needed = 4.0 * dt / settling
@@ -159,11 +186,8 @@ def dsr_alpha_for(settling: float, beta: float, spectrum: Spectrum, dt: float) -
             f"beta = {beta:g} m/N; allowed: T ≥ "
             f"{dsr_settling_time(modes, fastest, beta, dt):.4g} s"
         )
-    slow = min(1.0 / settling, fastest)
-    while surplus(slow) >= 0.0:
-        slow /= 2.0
-    tolerance = max(SEARCH_RTOL * slow, math.ulp(0.0))
-    return float(brentq(surplus, slow, fastest, xtol=tolerance, rtol=SEARCH_RTOL))
+    slow = -math.expm1(-needed) / (4.0 * dt)
+    return float(brentq(surplus, slow, fastest, xtol=SEARCH_RTOL * slow, rtol=SEARCH_RTOL))
 
 
 def unit_step_speeds(
@@ -256,7 +280,7 @@ def _select(
     for _ in range(SPEED_REDUCTIONS):
         gains = Gains(gamma, dsr_alpha_for(settling, beta, spectrum, dt), beta)
         baseline_speed, dsr_speed = unit_step_speeds(network, gains, dt, settling, progress)
-        if dsr_speed <= baseline_speed:
+        if dsr_speed <= baseline_speed * (1.0 + SPEED_TIE_RTOL):
             return gains, (baseline_speed, dsr_speed)
         beta *= SPEED_REDUCTION
     raise DesignError(
@@ -280,7 +304,9 @@ def gain_sweep(network: Network, dt: float, chosen: float, points: int = 30) -> 
     that no design meets are left out."""
     fastest = fastest_baseline_settling_time(network.spectrum, dt)
     times, designs = [], []
-    for target in np.linspace(max(1.02 * fastest, 0.3 * chosen), 3.0 * chosen, points):
+    low, high = SWEEP_SPAN
+    start = max(SWEEP_FASTEST_MARGIN * fastest, low * chosen)
+    for target in np.linspace(start, high * chosen, points):
         try:
             gains = select_gains(network, dt, float(target))
         except DesignError:
