@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.runtime import free_endpoint, free_port, leftovers
+from tests.runtime import RT_FLAGS, free_endpoint, free_port, leftovers
 
 pytestmark = pytest.mark.slow
 
@@ -20,7 +20,7 @@ def test_demo_runs_both_laws_watched_and_recorded(tmp_path: Path) -> None:
     out = tmp_path / "demo"
     done = subprocess.run(
         [sys.executable, "-m", "cohesive.cli", "demo", "--duration", "4", "--port", str(port),
-         "--out", str(out), "--listen", free_endpoint(), "--view-exit"],
+         "--out", str(out), "--listen", free_endpoint(), "--view-exit", *RT_FLAGS],
         capture_output=True, text=True, timeout=240,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr
