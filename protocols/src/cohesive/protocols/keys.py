@@ -27,10 +27,11 @@ import re
 
 from cohesive.protocols.errors import UserError
 from cohesive.protocols.messages import Health, Message, RobotState, Snapshot, Tick, TwinStatus
+from cohesive.protocols.names import KEY_NAME
 
 ROOT = "cohesive"
 DEFAULT_FLEET = "default"
-_NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+_NAME = re.compile(KEY_NAME)
 
 
 def check_fleet(fleet: str) -> str:

@@ -8,17 +8,17 @@ which receivers count and drop, so that nothing malformed reaches the control la
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any, Literal, TypeVar
+from typing import Any, Literal, TypeVar
 
 import msgspec
 
+from cohesive.protocols.names import RobotId
 from cohesive.protocols.scenario import LawKind
 
 VERSION = 1
 """Bumped on any incompatible change; receivers drop other versions."""
 
 Vector3 = tuple[float, float, float]
-RobotId = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
 
 
 class Message(msgspec.Struct, frozen=True, kw_only=True):
@@ -136,7 +136,8 @@ class Health(Message, frozen=True, kw_only=True):
 
 
 class Snapshot(Message, frozen=True, kw_only=True):
-    """The whole network at one twin step; arrays are little-endian float64, n × 3, row-major."""
+    """The whole network at one twin step; arrays are little-endian float64, n × 3, row-major,
+    read with ``cohesive.protocols.snapshots.snapshot_arrays``."""
 
     step: int
     time: float

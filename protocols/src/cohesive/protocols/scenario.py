@@ -20,11 +20,11 @@ import msgspec
 from cohesive.protocols.config_file import ConfigError as ScenarioError
 from cohesive.protocols.config_file import parse_config, read_config
 from cohesive.protocols.hardware import Hardware
+from cohesive.protocols.names import RobotId
 
 Positive = Annotated[float, msgspec.Meta(gt=0.0)]
 Vector3 = tuple[float, float, float]
 LawKind = Literal["dsr", "baseline"]
-RobotId = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
 _AXES = "xyz"
 
 

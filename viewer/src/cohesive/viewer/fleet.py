@@ -25,12 +25,12 @@ from cohesive.protocols.messages import (
     VERSION,
     Health,
     MessageError,
-    RobotId,
     RobotState,
     Snapshot,
     TwinStatus,
     decode,
 )
+from cohesive.protocols.names import RobotId
 from cohesive.viewer import scene
 from cohesive.viewer.scene import Floats, Layout
 from cohesive.viewer.series import Series
