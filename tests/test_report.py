@@ -22,9 +22,10 @@ from cohesive.protocols.messages import Health, Phase, RobotState, Snapshot, Twi
 from cohesive.protocols.scenario import LawKind, load_scenario
 from cohesive.twin.launcher import Plan
 from cohesive.twin.law_check import load_network
-from cohesive.twin.metrics import deformation
+from cohesive.twin.metrics import REALTIME_SPEED_SPAN, deformation
 from cohesive.twin.simulate import SimResult, simulate
 from cohesive.viewer.commands.report import default_folder
+from cohesive.viewer.recorded import read_recording
 from cohesive.viewer.recording import Recording
 from tests.conftest import PAPER, Outcome
 from tests.recording import record_trial
@@ -54,12 +55,13 @@ def make_recording(
     skip: Iterable[int] = (),
     garbage: int = 0,
     twin_end: tuple[Phase, int, str] | None = None,
+    scenario_path: Path = PAPER,
 ) -> Made:
-    """Record the simulated paper trial as the twin and agents would publish it: a snapshot per
-    step (less ``skip``), each robot's state per update and one health report per robot; with
-    ``garbage`` payloads on the snapshot key that are not snapshots, and ``twin_end`` (phase,
-    steps planned, reason) the twin's last status."""
-    paper, network = load_network(PAPER)
+    """Record the simulated trial of ``scenario_path`` (the paper's) as the twin and agents
+    would publish it: a snapshot per step (less ``skip``), each robot's state per update and one
+    health report per robot; with ``garbage`` payloads on the snapshot key that are not
+    snapshots, and ``twin_end`` (phase, steps planned, reason) the twin's last status."""
+    paper, network = load_network(scenario_path)
     chosen = msgspec.structs.replace(paper.law, kind=law)
     trajectory = paper.trajectory
     source = filtered_step(trajectory.step, trajectory.cutoff, paper.dt, steps + 1)
@@ -68,7 +70,8 @@ def make_recording(
     assert result.positions is not None
     info = {"cohesive": {"fleet": FLEET}}
     if scenario:
-        info["scenario"] = {"path": str(PAPER), "text": PAPER.read_text(encoding="utf-8")}
+        text = scenario_path.read_text(encoding="utf-8")
+        info["scenario"] = {"path": str(scenario_path), "text": text}
     skipped = set(skip)
     with path.open("xb") as output:
         recording = Recording(output, info)
@@ -164,49 +167,140 @@ def _assert_same_metrics(report: dict[str, Any], sim: dict[str, Any], rel: float
 # --- the acceptance check: a real lockstep trial -----------------------------------------
 
 
+SETTLING = [
+    ("alpha = 0.39", "alpha = 2.0"),
+    ("cutoff = 0.1 ", "cutoff = 0.9 "),
+    ("step = [0.0, 0.5, 0.0]", "step = [0.0, 0.05, 0.0]"),
+]
+"""The paper's trial made to settle within ``SETTLING_DURATION`` (at 4.95 s): a faster DSR law
+and a shorter step of a faster source, under the robots' speed limit."""
+SETTLING_DURATION = 8.0
+"""[s]: 267 steps of δt = 0.03 s."""
+
+
+def settling_scenario(folder: Path) -> Path:
+    text = PAPER.read_text(encoding="utf-8")
+    for old, new in SETTLING:
+        assert old in text
+        text = text.replace(old, new, 1)
+    path = folder / "settling.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def recorded_positions(path: Path) -> np.ndarray:
+    """The displacements [m] of every recorded snapshot, by step: shape (steps + 1, n, 3)."""
+    by_step: dict[int, np.ndarray] = {}
+    for logged in read_recording(path).snapshots:
+        raw = np.frombuffer(logged.message.positions, dtype="<f8")
+        by_step.setdefault(logged.message.step, raw.reshape(-1, 3))
+    assert sorted(by_step) == list(range(len(by_step)))
+    return np.stack([by_step[m] for m in range(len(by_step))])
+
+
 @pytest.mark.slow
 def test_a_recorded_lockstep_trial_reports_what_sim_computes(
     tmp_path: Path, cohesive: Callable[..., Outcome]
 ) -> None:
-    # `cohesive up --duration 3` runs round(3 / δt) = 100 twin steps, snapshots 0…100, and
-    # `cohesive sim --duration 3` simulates the same 100 updates (101 samples).
+    # `cohesive up --duration 8` runs round(8 / δt) = 267 twin steps, snapshots 0…267, and
+    # `cohesive sim --duration 8` simulates the same 267 updates (268 samples); the trial
+    # settles within them, so the settling time is compared too, not only "not settled".
     out = tmp_path / "a.mcap"
-    scenario = load_scenario(PAPER)
-    plan = Plan(str(PAPER), scenario, scenario.robot_ids, "lockstep", "dsr", 3.0)
-    metrics, code, lines = record_trial(plan, out, FLEET, "--scenario", str(PAPER))
+    path = settling_scenario(tmp_path)
+    scenario = load_scenario(path)
+    steps = round(SETTLING_DURATION / scenario.dt)
+    duration = str(SETTLING_DURATION)
+    plan = Plan(str(path), scenario, scenario.robot_ids, "lockstep", "dsr", SETTLING_DURATION)
+    metrics, code, lines = record_trial(plan, out, FLEET, "--scenario", str(path))
     assert code == 0, lines
-    assert metrics.count == 101
+    assert metrics.count == steps + 1
 
     outcome = cohesive("report", str(out), "--json")
     assert outcome.code == 0, outcome.err
     report = outcome.json()
-    sim = cohesive("sim", str(PAPER), "--law", "dsr", "--duration", "3", "--json").json()
+    sim = cohesive("sim", str(path), "--law", "dsr", "--duration", duration, "--json").json()
+    assert sim["settling_time_s"] is not None
     _assert_same_metrics(report, sim, rel=1e-9)
+    # Both are what the recorded snapshots say: the 2 % band, and one step's move over δt.
+    y = recorded_positions(out)
+    target = np.array(scenario.trajectory.step)
+    off = np.linalg.norm(y - target, axis=2).max(axis=1)
+    outside = np.flatnonzero(off > 0.02 * np.linalg.norm(target))
+    assert 0 < outside[-1] < steps
+    assert report["settling_time_s"] == pytest.approx((outside[-1] + 1) * scenario.dt, rel=1e-12)
+    moves = np.linalg.norm(np.diff(y, axis=0), axis=2).max()
+    assert report["max_speed_m_s"] == pytest.approx(moves / scenario.dt, rel=1e-12)
     assert report["max_deformation_m"] == pytest.approx(metrics.deformation.max(), rel=1e-12)
     assert (report["law"], report["law_from"]) == ("dsr", "robot states")
-    assert (report["first_step"], report["steps"]) == (0, 100)
+    assert (report["first_step"], report["steps"]) == (0, steps)
     assert report["lost"]["snapshots_missing"] == 0
     assert not any(sum(c.values()) for c in report["lost"]["dropped"].values())
     assert set(report["robots"]) == set(scenario.robot_ids)
     for robot in report["robots"].values():
-        assert robot["states"] == 100
+        assert robot["states"] == steps
         assert robot["max_force_reading_n"] == pytest.approx(robot["max_force_n"], rel=1e-9)
     assert report["complete"] is True
-    assert (report["twin_phase"], report["twin_steps"], report["cut_short"]) == ("done", 100, False)
+    assert (report["twin_phase"], report["twin_steps"], report["cut_short"]) == (
+        "done",
+        steps,
+        False,
+    )
     _assert_png_files(default_folder(out), FIGURES)
 
-    # Against the simulated baseline over the same 3 s: the reductions of `sim --compare`.
+    # Against the simulated baseline over the same 8 s: the reductions of `sim --compare`.
     baseline = tmp_path / "baseline.mcap"
-    make_recording(baseline, "baseline", 100)
+    make_recording(baseline, "baseline", steps, scenario_path=path)
     both = cohesive("report", str(out), str(baseline), "--json", "--out", str(tmp_path / "cmp"))
     assert both.code == 0, both.err
     compared = both.json()
-    reference = cohesive("sim", str(PAPER), "--compare", "--duration", "3", "--json").json()
+    reference = cohesive("sim", str(path), "--compare", "--duration", duration, "--json").json()
     assert compared["baseline"]["file"] == str(baseline)
     for law in ("baseline", "dsr"):
         _assert_same_metrics(compared[law], reference[law], rel=1e-9)
     for key, value in reference["reduction"].items():
         assert compared["reduction"][key] == pytest.approx(value, rel=1e-9)
+
+
+def test_a_real_time_recording_reports_the_speed_the_launcher_measures(
+    tmp_path: Path, cohesive: Callable[..., Outcome]
+) -> None:
+    """Snapshots like an emulated real-time trial's: robots at a steady 0.04 m/s, stamped
+    30 ± 2 ms apart by the twin's clock, each position restated up to 1.2 mm off the true one.
+    `cohesive up` measures speed over REALTIME_SPEED_SPAN samples and their twin times; so must
+    the report of the recording, not over one period, where the restating noise dominates."""
+    scenario = load_scenario(PAPER)
+    rng = np.random.default_rng(3)
+    steps, speed, n, span = 400, 0.04, len(scenario.robots), REALTIME_SPEED_SPAN
+    times = 1.7 + np.arange(steps + 1) * scenario.dt + rng.uniform(-0.002, 0.002, steps + 1)
+    true = np.zeros((steps + 1, n, 3))
+    true[:, :, 1] = speed * times[:, None]
+    y = true + rng.uniform(-1.2e-3, 1.2e-3, true.shape) * np.array([0.0, 1.0, 0.0])
+    path = tmp_path / "realtime.mcap"
+    info = {
+        "cohesive": {"fleet": FLEET},
+        "scenario": {"path": str(PAPER), "text": PAPER.read_text(encoding="utf-8")},
+    }
+    with path.open("xb") as output:
+        recording = Recording(output, info)
+        for m in range(steps + 1):
+            snapshot = Snapshot(
+                step=m,
+                time=float(times[m]),
+                positions=y[m].astype("<f8").tobytes(),
+                forces=bytes(24 * n),
+                deformation=deformation(y[m]),
+                source=(0.0, 0.0, 0.0),
+            )
+            at = SECOND + round(times[m] * 1e9)
+            recording.write(keys.twin(FLEET, "snapshot"), encode(snapshot), at, at)
+        recording.finish()
+    report = cohesive("report", str(path), "--json", "--out", str(tmp_path / "figures")).json()
+    spanned = np.linalg.norm(y[span:] - y[:-span], axis=2).max(axis=1)
+    expected = float((spanned / (times[span:] - times[:-span])).max())
+    one_period = float(np.linalg.norm(np.diff(y, axis=0), axis=2).max() / scenario.dt)
+    assert one_period > 1.5 * expected  # what differencing one period would report
+    assert report["max_speed_m_s"] == pytest.approx(expected, rel=1e-12)
+    assert report["max_speed_m_s"] == pytest.approx(speed, rel=0.25)
 
 
 # --- recordings made from the simulator --------------------------------------------------

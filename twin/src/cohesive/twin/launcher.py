@@ -38,8 +38,9 @@ from cohesive.protocols.messages import (
 )
 from cohesive.protocols.scenario import Scenario
 from cohesive.protocols.session import NetworkOptions, open_session
+from cohesive.protocols.snapshots import snapshot_arrays
 from cohesive.twin import operator
-from cohesive.twin.metrics import REALTIME_SPEED_SPAN, TrialMetrics
+from cohesive.twin.metrics import TrialMetrics, observed_metrics
 from cohesive.twin.runtime import STOPPED_BY_OPERATOR
 
 M = TypeVar("M", bound=Message)
@@ -279,7 +280,7 @@ class Launcher:
         try:
             message = decode(sample.payload.to_bytes(), kind)
             if isinstance(message, Snapshot):
-                _check_arrays(message, len(self.plan.scenario.robots))
+                snapshot_arrays(message, len(self.plan.scenario.robots))
         except MessageError:
             with self.observed.lock:
                 self.observed.dropped += 1
@@ -565,16 +566,12 @@ class Launcher:
                 f"(first missing: step {missing[0]})"
             )
         scenario = self.plan.scenario
-        n = len(scenario.robots)
-        realtime = self.plan.clock == "realtime"
-        span = REALTIME_SPEED_SPAN if realtime else 1
-        metrics = TrialMetrics(np.array(scenario.trajectory.step), scenario.dt, steps + 1, span)
+        samples = []
         for m in window:
-            snapshot = snapshots[m]
-            positions = np.frombuffer(snapshot.positions, dtype="<f8").reshape(n, 3)
-            forces = np.frombuffer(snapshot.forces, dtype="<f8").reshape(n, 3)
-            metrics.observe(positions, forces, snapshot.time if realtime else None)
-        return metrics
+            arrays = snapshot_arrays(snapshots[m], len(scenario.robots))
+            samples.append((m, snapshots[m].time, arrays.positions, arrays.forces))
+        target = np.array(scenario.trajectory.step)
+        return observed_metrics(target, scenario.dt, samples, self.plan.clock == "realtime")
 
     def dropped(self) -> dict[str, Any]:
         """Malformed messages dropped, by the launcher, the twin and each agent."""
@@ -604,13 +601,3 @@ class Launcher:
         if self._session is not None:
             self._session.close()  # type: ignore[no-untyped-call]
         self._logs.cleanup()
-
-
-def _check_arrays(snapshot: Snapshot, robots: int) -> None:
-    """MessageError unless both arrays hold ``robots`` finite 3-vectors."""
-    for name in ("positions", "forces"):
-        raw = getattr(snapshot, name)
-        if len(raw) != 24 * robots:
-            raise MessageError(f"snapshot {name}: {len(raw)} bytes, expected {24 * robots}")
-        if not np.all(np.isfinite(np.frombuffer(raw, dtype="<f8"))):
-            raise MessageError(f"snapshot {name}: a non-finite number")

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -89,12 +90,12 @@ one 30 ms period errs by up to ±0.04 m/s and reported 0.055-0.062 m/s for robot
 
 class TrialMetrics:
     """Per-sample D[m] and largest force, the largest speed and the 2 % settling time, from
-    positions [m] and forces [N] observed once per δt, in order (simulator and launcher).
+    positions [m] and forces [N] observed once per δt, in order (simulator, launcher, report).
 
     The speed is the largest ‖Y_k[m] − Y_k[m − s]‖ over the time between the two samples, with
-    s = ``speed_span``: 1 gives the simulator's |Y[m+1] − Y[m]|/δt, and real-time trials use
-    ``REALTIME_SPEED_SPAN``. ``samples`` = None keeps only the running maxima (O(1) memory for
-    any run length).
+    s = ``speed_span`` samples: 1 gives the simulator's |Y[m+1] − Y[m]|/δt, and real-time trials
+    use ``REALTIME_SPEED_SPAN``. ``samples`` = None keeps only the running maxima (O(1) memory
+    for any run length).
     """
 
     def __init__(self, target: Array, dt: float, samples: int | None, speed_span: int = 1) -> None:
@@ -108,14 +109,20 @@ class TrialMetrics:
         self.max_force = 0.0
         self.max_speed = 0.0
         self.count = 0
+        self._step = -1
+        """Step of the last sample, counted from the first."""
         self._last_outside = -1
         self._span = speed_span
-        self._previous: deque[tuple[Array, float | None]] = deque(maxlen=speed_span)
+        self._previous: deque[tuple[Array, float | None, int]] = deque(maxlen=speed_span)
 
-    def observe(self, positions: Array, forces: Array, time: float | None = None) -> None:
-        """Add sample m = ``count`` (shape (n, 3) each). ``time`` [s] is when it was taken (real
-        time: the twin's clock); without it samples are δt apart."""
+    def observe(
+        self, positions: Array, forces: Array, time: float | None = None, step: int | None = None
+    ) -> None:
+        """Add a sample (shape (n, 3) each). ``time`` [s] is when it was taken (real time: the
+        twin's clock); without it samples are δt per step apart. ``step`` counts from the first
+        sample; without it this is the step after the last (a recording may skip some)."""
         m = self.count
+        step = self._step + 1 if step is None else step
         spread, force = deformation(positions), largest_norm(forces)
         self.max_deformation = _running_max(self.max_deformation, spread)
         self.max_force = _running_max(self.max_force, force)
@@ -123,18 +130,46 @@ class TrialMetrics:
             self.deformation[m] = spread
             self.largest_force[m] = force
         if largest_norm(positions - self._target) > self._band:
-            self._last_outside = m
+            self._last_outside = step
         if len(self._previous) == self._span:
-            earlier, then = self._previous[0]
-            elapsed = self._span * self.dt if time is None or then is None else time - then
+            earlier, then, then_step = self._previous[0]
+            if time is not None and then is not None:
+                elapsed = time - then
+            else:
+                elapsed = (step - then_step) * self.dt
             if elapsed > 0.0:
                 self.max_speed = max(self.max_speed, largest_norm(positions - earlier) / elapsed)
-        self._previous.append((positions, time))
+        self._previous.append((positions, time, step))
+        self._step = step
         self.count += 1
 
     @property
     def settling_time(self) -> float | None:
         """Time [s] from which every robot stays within the band; None if the last one isn't."""
-        if self._last_outside == self.count - 1:
+        if self._last_outside == self._step:
             return None
         return (self._last_outside + 1) * self.dt
+
+
+Observed = tuple[int, float, Array, Array]
+"""One twin snapshot as the metrics read it: step, twin time [s], positions (n, 3) [m] and
+forces (n, 3) [N]."""
+
+
+def observed_metrics(
+    target: Array, dt: float, samples: Sequence[Observed], realtime: bool
+) -> TrialMetrics:
+    """The metrics of a trial from its twin's snapshots, in step order, as ``cohesive up`` and
+    ``cohesive report`` compute them; settling is measured against ``target`` [m].
+
+    Lockstep (the twin is the clock) measures speed as the simulator does, over one step of δt
+    [s]; real time over ``REALTIME_SPEED_SPAN`` samples and the twin's time between them. Steps
+    missing from ``samples`` (lost on the way) still count in the settling time and in the
+    time a lockstep speed is measured over.
+    """
+    span = REALTIME_SPEED_SPAN if realtime else 1
+    metrics = TrialMetrics(target, dt, len(samples), span)
+    first = samples[0][0] if samples else 0
+    for step, time, positions, forces in samples:
+        metrics.observe(positions, forces, time if realtime else None, step - first)
+    return metrics

@@ -45,9 +45,11 @@ CALIBRATION_STEPS = 32
 
 @dataclass(frozen=True)
 class SimSummary:
-    """The metrics of one run [SI], without per-step series."""
+    """The metrics of one run [SI], without per-step series (``cohesive sim``, and ``cohesive
+    report`` of a recorded trial)."""
 
-    law: str
+    law: str | None
+    """The law that ran; None for a recording that does not say which (``cohesive report``)."""
     steps: int
     max_deformation_m: float
     """D̄ = max_m D[m] [m] (Eq. 9)."""
@@ -67,6 +69,18 @@ class SimSummary:
             "max_speed_m_s": self.max_speed_m_s,
             "steps": self.steps,
         }
+
+    @classmethod
+    def of(cls, law: str | None, steps: int, metrics: TrialMetrics) -> SimSummary:
+        """The summary of ``steps`` updates of ``law`` from the running maxima of ``metrics``."""
+        return cls(
+            law=law,
+            steps=steps,
+            max_deformation_m=metrics.max_deformation,
+            max_force_n=metrics.max_force,
+            max_speed_m_s=metrics.max_speed,
+            settling_time_s=metrics.settling_time,
+        )
 
 
 @dataclass(frozen=True)
@@ -162,14 +176,7 @@ def simulate_summary(
     ``source``, keeping only running metrics: memory O(n) whatever ``steps``."""
     metrics = TrialMetrics(target, dt, None)
     _run(network, law, dt, source, steps, metrics, stale_steps, None, progress)
-    return SimSummary(
-        law=law.kind,
-        steps=steps,
-        max_deformation_m=metrics.max_deformation,
-        max_force_n=metrics.max_force,
-        max_speed_m_s=metrics.max_speed,
-        settling_time_s=metrics.settling_time,
-    )
+    return SimSummary.of(law.kind, steps, metrics)
 
 
 def seconds_per_step(network: Network, law: Law, dt: float, source: Iterator[Array]) -> float:

@@ -1,11 +1,12 @@
 """The network state as the viewer knows it, built from the messages of one fleet.
 
 Live and replay feed it the same way: a key, its payload and when it arrived. It decodes and
-validates every payload (``messages.decode``), except robot states, which arrive from every
-robot every update: of those it decodes only the fields it shows (``RobotStatus``), validated
-in type and version, and skips the numbers it never uses. What is malformed, or does not
-match the layout, is counted and dropped. Nothing here touches the network. Not thread-safe:
-the viewer's loop thread owns it.
+validates every payload (``messages.decode``, and a snapshot's arrays with ``snapshot_arrays``),
+except robot states, which arrive from every robot every update: of those it decodes only the
+fields it shows (``RobotStatus``), validated in type and version, and skips the numbers it
+never uses. What is malformed, or does not match the layout, is counted and dropped (the
+layout unchanged). Nothing here touches the network. Not thread-safe: the viewer's loop thread
+owns it.
 
 Live, one fleet name carries one trial after another (``cohesive up`` run again, the demo's two
 laws). A new trial (``starts_trial``: the twin ready again after it ran, running again after
@@ -31,6 +32,7 @@ from cohesive.protocols.messages import (
     decode,
 )
 from cohesive.protocols.names import RobotId
+from cohesive.protocols.snapshots import snapshot_arrays
 from cohesive.viewer import scene
 from cohesive.viewer.scene import Floats, Layout
 from cohesive.viewer.series import Series
@@ -211,18 +213,12 @@ class FleetState:
             if self.snapshot is not None and snapshot.step < self.snapshot.step:
                 self._new_trial()  # the twin's steps went back: a trial whose status was missed
             self.trial = max(self.trial, 1)
-        n, size = self.layout.size, len(snapshot.positions) // 24
-        if size != n and not self.layout.known and len(snapshot.positions) == 24 * size:
-            self.layout, n = scene.row_layout(size), size  # a row as long as the snapshot
-        if len(snapshot.positions) != 24 * n or len(snapshot.forces) != 24 * n:
-            raise MessageError(f"snapshot arrays for {size} robots, expected {n}")
-        displacements = np.frombuffer(snapshot.positions, dtype="<f8").reshape(n, 3)
-        forces = np.frombuffer(snapshot.forces, dtype="<f8").reshape(n, 3)
-        if not (np.all(np.isfinite(displacements)) and np.all(np.isfinite(forces))):
-            raise MessageError("snapshot with a non-finite number")
+        arrays = snapshot_arrays(snapshot, self.layout.size if self.layout.known else None)
+        if arrays.robots != self.layout.size:
+            self.layout = scene.row_layout(arrays.robots)  # a row as long as the snapshot
         if self.record_series:
-            self.series.add(snapshot.time, snapshot.deformation, forces)
-        self.snapshot, self.displacements, self.forces = snapshot, displacements, forces
+            self.series.add(snapshot.time, snapshot.deformation, arrays.forces)
+        self.snapshot, self.displacements, self.forces = snapshot, arrays.positions, arrays.forces
 
     def robot_modes(self, now: float) -> np.ndarray:
         """Mode per robot (``scene.Mode``) at ``now`` [s, the receipt clock]."""

@@ -36,6 +36,7 @@ from cohesive.protocols.messages import (
     TwinStatus,
     decode,
 )
+from cohesive.protocols.snapshots import snapshot_arrays
 from cohesive.viewer import foxglove_scene
 from cohesive.viewer.recording import SCHEMA_ENCODING, schema_name
 from cohesive.viewer.scene import Layout, row_layout
@@ -139,18 +140,12 @@ class Bridge:
         channel.log(msgspec.json.encode(message), log_time=log_time)
 
     def _snapshot(self, snapshot: Snapshot, log_time: int, publish_time: int) -> None:
-        size = len(snapshot.positions) // 24
-        if size != self.layout.size and not self.layout.known:
-            self.layout = row_layout(size)
-        n = self.layout.size
-        if len(snapshot.positions) != 24 * n:
-            raise MessageError(f"snapshot positions for {size} robots, expected {n}")
-        positions = np.frombuffer(snapshot.positions, dtype="<f8").reshape(n, 3)
-        if not np.all(np.isfinite(positions)):
-            raise MessageError("snapshot with a non-finite position")
+        arrays = snapshot_arrays(snapshot, self.layout.size if self.layout.known else None)
+        if arrays.robots != self.layout.size:
+            self.layout = row_layout(arrays.robots)
         if self.scene.has_sinks():
             scene = foxglove_scene.layout_scene(
-                self.layout, positions, np.array(snapshot.source), publish_time
+                self.layout, arrays.positions, np.array(snapshot.source), publish_time
             )
             self.scene.log(scene, log_time=log_time)
             self.scenes += 1

@@ -21,6 +21,7 @@ from cohesive.protocols import keys
 from cohesive.protocols.messages import MessageError, Snapshot, decode
 from cohesive.protocols.scenario import Scenario
 from cohesive.protocols.sequence import GapCounter, sequence_number
+from cohesive.protocols.snapshots import Array, snapshot_arrays
 from cohesive.viewer import foxglove_scene
 from cohesive.viewer.recording import Recording
 
@@ -34,10 +35,15 @@ class Recorder:
     log time = receipt [ns, time.time_ns]; publish time = the sample's Zenoh timestamp (routers
     stamp what they route) or, without one, the log time. Publishers number their samples
     (``cohesive.protocols.sequence``); numbers never received are counted in ``gaps`` and
-    written to the recording's "gaps" metadata (key → count) when it stops. With ``scenario``,
-    snapshots also become a ``foxglove.SceneUpdate`` channel at about 10 Hz (Foxglove's 3D
-    panel). ``on_failure`` is called from the writer thread if writing fails; ``stop`` then
-    raises that error.
+    written to the recording's "gaps" metadata (key → count) when it stops.
+
+    Every sample is written as received, malformed or not: the file holds what the network
+    carried, and its readers (report, replay) drop what they cannot use and count it. Snapshots
+    are validated too (``messages.decode``, then ``snapshot_arrays`` against the scenario's
+    robots when there is one): a malformed one is still written, is counted in ``malformed``,
+    and never becomes a scene. With ``scenario``, valid snapshots also become a
+    ``foxglove.SceneUpdate`` channel at about 10 Hz (Foxglove's 3D panel). ``on_failure`` is
+    called from the writer thread if writing fails; ``stop`` then raises that error.
     """
 
     def __init__(
@@ -62,6 +68,8 @@ class Recorder:
         """Samples written to the recording."""
         self.gaps = GapCounter()
         """Messages the publishers numbered and the recorder never received, per key."""
+        self.malformed = 0
+        """Snapshots written that are not valid (counted by the writer thread)."""
         self._on_failure = on_failure
         self._inbox: queue.SimpleQueue[tuple[int, zenoh.Sample] | None] = queue.SimpleQueue()
         """(receipt time [ns], sample) pairs; None marks the end."""
@@ -132,27 +140,37 @@ class Recorder:
         self.gaps.observe(key, sequence_number(sample))
         self.recording.write(key, payload, log_time, publish_time)
         self.written += 1
-        if self._scenario is not None and key == self._snapshot_key:
-            self._write_scene(self._scenario, payload, log_time, publish_time)
+        if key == self._snapshot_key:
+            self._check_snapshot(payload, log_time, publish_time)
 
-    def _write_scene(
-        self, scenario: Scenario, payload: bytes, log_time: int, publish_time: int
-    ) -> None:
-        """Every PERIOD of trial time, the snapshot as a Foxglove scene (malformed: skipped;
-        the snapshot itself is recorded whatever it holds)."""
+    def _check_snapshot(self, payload: bytes, log_time: int, publish_time: int) -> None:
+        """Count a malformed snapshot; with a scenario, make a valid one a scene."""
+        scenario = self._scenario
         try:
             snapshot = decode(payload, Snapshot)
+            arrays = snapshot_arrays(snapshot, len(scenario.robots) if scenario else None)
         except MessageError:
+            self.malformed += 1
             return
-        n = len(scenario.robots)
-        if snapshot.time + 1e-9 < self._next_scene or len(snapshot.positions) != 24 * n:
+        if scenario is not None:
+            self._write_scene(scenario, snapshot, arrays.positions, log_time, publish_time)
+
+    def _write_scene(
+        self,
+        scenario: Scenario,
+        snapshot: Snapshot,
+        positions: Array,
+        log_time: int,
+        publish_time: int,
+    ) -> None:
+        """Every PERIOD of trial time, the snapshot as a Foxglove scene."""
+        if snapshot.time + 1e-9 < self._next_scene:
             return
         self._next_scene = max(self._next_scene + foxglove_scene.PERIOD, snapshot.time)
         if self._scene_channel is None:
             self._scene_channel = self.recording.add_json_channel(
                 foxglove_scene.TOPIC, foxglove_scene.SCHEMA_NAME, foxglove_scene.schema()
             )
-        positions = np.frombuffer(snapshot.positions, dtype="<f8").reshape(n, 3)
         scene = foxglove_scene.scene_update(
             scenario, positions, np.array(snapshot.source), publish_time
         )

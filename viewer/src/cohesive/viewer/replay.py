@@ -24,6 +24,7 @@ from cohesive.protocols import keys
 from cohesive.protocols.errors import UserError
 from cohesive.protocols.messages import MessageError, Snapshot, decode
 from cohesive.protocols.scenario import Scenario, parse_scenario
+from cohesive.protocols.snapshots import snapshot_arrays
 from cohesive.viewer.fleet import FleetState
 from cohesive.viewer.playback import Playback
 from cohesive.viewer.salvage import MAGIC
@@ -76,7 +77,7 @@ class Replay:
         trial: list[float] = []
         logged: list[int] = []
         self._statuses: list[tuple[int, bytes]] = []
-        n = 0
+        n: int | None = None  # robots: the first valid snapshot's; others count as malformed
         for _, channel, message in self._reader.iter_messages(
             topics=[keys.twin(self.fleet_name, "snapshot"), keys.twin(self.fleet_name, "status")]
         ):
@@ -85,17 +86,19 @@ class Replay:
                 continue
             try:
                 snapshot = decode(message.data, Snapshot)
+                arrays = snapshot_arrays(snapshot, n)
             except MessageError:
                 continue
-            n = len(snapshot.positions) // 24
-            forces = np.frombuffer(snapshot.forces, dtype="<f8").reshape(-1, 3)
+            n = arrays.robots
             if trial and snapshot.time <= trial[-1]:
                 continue  # the series and the time map need a growing trial time
-            self.series.add(snapshot.time, snapshot.deformation, forces)
+            self.series.add(snapshot.time, snapshot.deformation, arrays.forces)
             trial.append(snapshot.time)
             logged.append(message.log_time)
-        if not trial:
-            raise UserError(f"--replay: {path} holds no snapshots of fleet {self.fleet_name!r}")
+        if n is None:
+            raise UserError(
+                f"--replay: {path} holds no valid snapshots of fleet {self.fleet_name!r}"
+            )
         self.layout: Layout = layout_of(scenario) if scenario is not None else row_layout(n)
         if self.layout.size != n:
             raise UserError(

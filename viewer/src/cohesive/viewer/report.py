@@ -4,34 +4,41 @@ timing from its health reports, and what was lost on the way.
 Pure: it works on a ``Recorded`` (decoded messages) and touches no file or network. The window
 runs from the last snapshot before the virtual source first moves (the goal's step; step 0 in
 lockstep) to the last snapshot, as ``cohesive up`` measures. D (Eq. 9), the largest force
-(Eq. 17), the largest speed and the 2 % settling time are those of ``cohesive.twin.metrics``,
-so a lockstep recording reports what ``cohesive sim`` does over the same steps. Settling is
+(Eq. 17), the largest speed and the 2 % settling time are computed by the code that computes
+them for ``cohesive up`` (``metrics.observed_metrics``, for the trial's clock: lockstep when
+every snapshot is stamped m·δt, else real time) and ``cohesive sim`` (``TrialMetrics``), so a
+lockstep recording reports what ``cohesive sim`` does over the same steps. Settling is
 measured against the scenario's step (the recorded source's last value without a scenario).
+Snapshots are read with ``snapshot_arrays``; those it rejects are counted as dropped.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from cohesive.protocols.errors import UserError
-from cohesive.protocols.messages import Health, RobotState, Snapshot, TwinStatus
+from cohesive.protocols.messages import Health, MessageError, RobotState, Snapshot, TwinStatus
 from cohesive.protocols.scenario import Scenario, parse_scenario
+from cohesive.protocols.snapshots import SnapshotArrays, snapshot_arrays
 from cohesive.twin.figures import Series, direction_of
 from cohesive.twin.launcher import VERDICT_WAIT, WARMUP
-from cohesive.twin.metrics import SETTLING_BAND, deformation, largest_norm
+from cohesive.twin.metrics import observed_metrics
+from cohesive.twin.simulate import SimSummary
 from cohesive.viewer.recorded import Logged, Recorded
 
 Array = npt.NDArray[np.float64]
 RUNS_ON = WARMUP + VERDICT_WAIT
 """How long the twin of a real-time `cohesive up` is planned to run past the trial it
 measures, which the launcher then stops [s]; a lockstep twin runs to its last step."""
-VECTOR_BYTES = 24
-"""One little-endian float64 3-vector in a snapshot array."""
+LOCKSTEP_TIME_S = 1e-9
+"""A lockstep twin stamps step m with m·δt, computed; a real-time twin with its clock, which
+reads late of m·δt by the scheduling delay (microseconds at least). Snapshots all within this
+[s] of m·δt are taken to be of a lockstep trial."""
 
 
 @dataclass(frozen=True)
@@ -55,16 +62,8 @@ class RobotReport:
     """Malformed messages it dropped, per key kind (last health report)."""
 
     def to_json(self) -> dict[str, Any]:
-        """This robot's entry in ``cohesive report --json``."""
-        return {
-            "max_force_n": self.max_force_n,
-            "max_force_reading_n": self.max_force_reading_n,
-            "states": self.states,
-            "loop_jitter_p99_ms": self.loop_jitter_p99_ms,
-            "sensing_age_p99_ms": self.sensing_age_p99_ms,
-            "overruns": self.overruns,
-            "dropped": self.dropped,
-        }
+        """This robot's entry in ``cohesive report --json``: every field but the id."""
+        return {name: value for name, value in asdict(self).items() if name != "id"}
 
 
 @dataclass(frozen=True)
@@ -74,19 +73,14 @@ class TrialReport:
     file: str
     scenario: str | None
     """The recorded scenario's name, None when the recording has no scenario."""
-    law: str | None
-    """The law the robots ran, None when not known or not one law."""
+    measured: SimSummary
+    """The metrics of ``cohesive sim`` over the window: its law is the one the robots ran
+    (None when not known or not one law), its steps the updates in the window (samples − 1)."""
     law_from: str
-    """Where ``law`` comes from, or why it is None."""
+    """Where the law comes from, or why it is None."""
     dt: float
     """Update period δt [s]."""
     first_step: int
-    steps: int
-    """Updates in the window (samples − 1)."""
-    max_deformation_m: float
-    max_force_n: float
-    settling_time_s: float | None
-    max_speed_m_s: float
     robots: list[RobotReport]
     snapshots_missing: int
     """Twin steps between the first and last recorded snapshot that are not in the file."""
@@ -107,18 +101,24 @@ class TrialReport:
     stopped: str
     series: Series
 
+    @property
+    def law(self) -> str | None:
+        """The law the robots ran, None when not known or not one law."""
+        return self.measured.law
+
+    @property
+    def steps(self) -> int:
+        """Updates in the window (samples − 1)."""
+        return self.measured.steps
+
     def summary(self) -> dict[str, Any]:
-        """The JSON object of ``cohesive report --json`` for one recording."""
+        """The JSON object of ``cohesive report --json`` for one recording: that of ``cohesive
+        sim --json`` and what the recording adds."""
         return {
             "file": self.file,
             "scenario": self.scenario,
-            "law": self.law,
+            **self.measured.summary(),
             "law_from": self.law_from,
-            "max_deformation_m": self.max_deformation_m,
-            "max_force_n": self.max_force_n,
-            "settling_time_s": self.settling_time_s,
-            "max_speed_m_s": self.max_speed_m_s,
-            "steps": self.steps,
             "first_step": self.first_step,
             "dt_s": self.dt,
             "robots": {robot.id: robot.to_json() for robot in self.robots},
@@ -141,16 +141,20 @@ def analyse(recorded: Recorded) -> TrialReport:
     name = str(recorded.path)
     scenario = _scenario(recorded)
     snapshots, unusable = _usable_snapshots(recorded, scenario)
-    steps = np.array([s.message.step for s in snapshots])
-    positions = np.stack([_array(s.message.positions) for s in snapshots])
-    forces = np.stack([_array(s.message.forces) for s in snapshots])
-    sources = np.array([s.message.source for s in snapshots], dtype=np.float64)
-    times = np.array([s.message.time for s in snapshots])
+    steps = np.array([s.message.step for s, _ in snapshots])
+    positions = np.stack([arrays.positions for _, arrays in snapshots])
+    forces = np.stack([arrays.forces for _, arrays in snapshots])
+    sources = np.array([s.message.source for s, _ in snapshots], dtype=np.float64)
+    times = np.array([s.message.time for s, _ in snapshots])
     start = _window_start(sources)
     window = slice(start, None)
     dt = scenario.dt if scenario else float((times[-1] - times[0]) / (steps[-1] - steps[0]))
     target = np.array(scenario.trajectory.step) if scenario else sources[-1]
-    since = snapshots[start].log_time
+    samples = [
+        (int(steps[k]), float(times[k]), positions[k], forces[k]) for k in range(start, len(steps))
+    ]
+    metrics = observed_metrics(target, dt, samples, realtime(steps, times, dt))
+    since = snapshots[start][0].log_time
     expected = np.arange(steps[0], steps[-1] + 1)
     missing = np.setdiff1d(expected, steps)
     law, law_from = _law(recorded.states, scenario)
@@ -158,19 +162,13 @@ def analyse(recorded: Recorded) -> TrialReport:
     ids = scenario.robot_ids if scenario else [f"robot {k + 1}" for k in range(positions.shape[1])]
     direction = direction_of(target, positions)
     along = positions[window] @ direction
-    deformations = np.array([deformation(p) for p in positions[window]])
     return TrialReport(
         file=name,
         scenario=scenario.name if scenario else None,
-        law=law,
+        measured=SimSummary.of(law, int(steps[-1] - steps[start]), metrics),
         law_from=law_from,
         dt=dt,
         first_step=int(steps[start]),
-        steps=int(steps[-1] - steps[start]),
-        max_deformation_m=float(deformations.max()),
-        max_force_n=max(largest_norm(f) for f in forces[window]),
-        settling_time_s=_settling_time(steps[window], positions[window], target, dt),
-        max_speed_m_s=_max_speed(steps[window], positions[window], dt),
         robots=_robots(ids, forces[window], recorded, since),
         snapshots_missing=len(missing),
         first_missing_step=int(missing[0]) if len(missing) else None,
@@ -187,7 +185,7 @@ def analyse(recorded: Recorded) -> TrialReport:
             time=times[window] - times[start],
             positions=along,
             forces=forces[window] @ direction,
-            deformation=deformations,
+            deformation=metrics.deformation,
             source=sources[window] @ direction,
         ),
     )
@@ -228,27 +226,29 @@ def _scenario(recorded: Recorded) -> Scenario | None:
 
 def _usable_snapshots(
     recorded: Recorded, scenario: Scenario | None
-) -> tuple[list[Logged[Snapshot]], int]:
-    """Snapshots by step (the first of any repeated step), and how many had arrays of the wrong
-    size or non-finite numbers; UserError unless at least two are usable."""
+) -> tuple[list[tuple[Logged[Snapshot], SnapshotArrays]], int]:
+    """Valid snapshots by step (the first of any repeated step) with their arrays, and how many
+    were not valid (``snapshot_arrays``: of the scenario's robots, or else of the first valid
+    snapshot's); UserError unless at least two are usable."""
     logged = recorded.snapshots
     if not logged:
         raise UserError(f"FILE: {recorded.path} holds no twin snapshots ({_why_empty(recorded)})")
-    robots = len(scenario.robots) if scenario else len(logged[0].message.positions) // VECTOR_BYTES
-    size = VECTOR_BYTES * robots
-    by_step: dict[int, Logged[Snapshot]] = {}
+    robots = len(scenario.robots) if scenario else None
+    by_step: dict[int, tuple[Logged[Snapshot], SnapshotArrays]] = {}
     unusable = 0
     for entry in logged:
-        snapshot = entry.message
-        raw = snapshot.positions + snapshot.forces
-        if not robots or len(raw) != 2 * size or not np.all(np.isfinite(_array(raw))):
+        try:
+            arrays = snapshot_arrays(entry.message, robots)
+        except MessageError:
             unusable += 1
             continue
-        by_step.setdefault(snapshot.step, entry)
+        robots = arrays.robots
+        by_step.setdefault(entry.message.step, (entry, arrays))
     if len(by_step) < 2:
         raise UserError(
-            f"FILE: {recorded.path} holds {len(by_step)} usable twin snapshot(s) of "
-            f"{robots} robots; a report needs two or more"
+            f"FILE: {recorded.path} holds {len(by_step)} usable twin snapshot(s)"
+            + (f" of {robots} robots" if robots else "")
+            + "; a report needs two or more"
         )
     return [by_step[step] for step in sorted(by_step)], unusable
 
@@ -261,8 +261,10 @@ def _why_empty(recorded: Recorded) -> str:
     return "was a twin running while it recorded?"
 
 
-def _array(raw: bytes) -> Array:
-    return np.frombuffer(raw, dtype="<f8").reshape(-1, 3)
+def realtime(steps: npt.NDArray[np.int64], times: Array, dt: float) -> bool:
+    """Whether snapshots of ``steps`` at twin times ``times`` [s] come from a real-time twin
+    (else lockstep), with δt = ``dt`` [s]: some time is more than ``LOCKSTEP_TIME_S`` off m·δt."""
+    return bool(np.any(np.abs(times - steps * dt) > LOCKSTEP_TIME_S))
 
 
 def _window_start(sources: Array) -> int:
@@ -270,26 +272,6 @@ def _window_start(sources: Array) -> int:
     it never moves)."""
     moved = np.flatnonzero(np.any(sources != sources[0], axis=1))
     return max(int(moved[0]) - 1, 0) if len(moved) else 0
-
-
-def _settling_time(steps: Array, positions: Array, target: Array, dt: float) -> float | None:
-    """As TrialMetrics: time [s] from which every robot stays within 2 % of the step of
-    ``target``; None when the last sample is outside."""
-    band = SETTLING_BAND * float(np.linalg.norm(target))
-    outside = [k for k, p in enumerate(positions) if largest_norm(p - target) > band]
-    if not outside:
-        return 0.0
-    if outside[-1] == len(positions) - 1:
-        return None
-    return float(steps[outside[-1]] - steps[0] + 1) * dt
-
-
-def _max_speed(steps: Array, positions: Array, dt: float) -> float:
-    """Largest ‖Δy_k‖/δt [m/s] over consecutive recorded steps (a gap is skipped)."""
-    consecutive = np.flatnonzero(np.diff(steps) == 1)
-    return max(
-        (largest_norm(positions[k + 1] - positions[k]) / dt for k in consecutive), default=0.0
-    )
 
 
 def _law(states: list[Logged[RobotState]], scenario: Scenario | None) -> tuple[str | None, str]:

@@ -3,9 +3,10 @@ recording that a crash cut off.
 
 The recorder only subscribes (cohesive/<fleet>/**), as a client of the trial's router (the one
 `cohesive up` or `cohesive router` hosts). One MCAP channel per key, with the JSON Schema of the
-key's message struct; payloads verbatim (msgpack); log time = receipt, publish time = the Zenoh
-timestamp. zstd chunks of at most 256 KiB, closed at least once a second: a recorder killed
-outright loses at most its last chunk, and --salvage recovers the rest into an indexed file.
+key's message struct; payloads verbatim (msgpack), malformed ones too (the summary counts
+malformed snapshots); log time = receipt, publish time = the Zenoh timestamp. zstd chunks of
+at most 256 KiB, closed at least once a second: a recorder killed outright loses at most its
+last chunk, and --salvage recovers the rest into an indexed file.
 Publishers number what they send; the recorder reports any gap in those numbers when it ends,
 and writes them into the file's "gaps" metadata. With --scenario it adds a foxglove.SceneUpdate
 channel (/foxglove/scene, about 10 Hz): the file opens in Foxglove's 3D panel.
@@ -121,6 +122,11 @@ def _record(args: argparse.Namespace) -> int:
         f"cohesive record: {recorder.written} messages on {recording.channels} channels, "
         f"{path.stat().st_size:,} bytes in {time.monotonic() - started:.1f} s → {path}"
         + (f" ({lost} received but not written)" if lost else "")
+        + (
+            f"; {recorder.malformed} malformed snapshots (written as received)"
+            if recorder.malformed
+            else ""
+        )
         + (
             f"; {gaps.total} messages lost in transit on {len(gaps.lost)} keys"
             if gaps.total
