@@ -10,18 +10,20 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 import zenoh
 from mcap.records import Message as McapMessage
 
 from cohesive.protocols import keys
-from cohesive.protocols.messages import Snapshot, decode
+from cohesive.protocols.messages import Snapshot, decode, encode
 from cohesive.protocols.session import NetworkOptions
 from cohesive.twin.launcher import Launcher, Plan
 from cohesive.twin.metrics import TrialMetrics
+from cohesive.viewer.recording import Recording
 from cohesive.viewer.salvage import intact_records
+from tests.conftest import PAPER
 from tests.runtime import free_endpoint
 
 TIMEOUT = 30.0
@@ -169,3 +171,17 @@ def record_trial(
         finally:
             launcher.close()
     return metrics, code, lines
+
+
+def write_snapshots(path: Path, fleet: str, snapshots: Iterable[tuple[int, Snapshot]]) -> None:
+    """A finished recording of ``snapshots`` (log time [ns], snapshot), in that order, on the
+    fleet's snapshot key, with the paper's scenario in the metadata as ``--scenario`` puts it."""
+    info = {
+        "cohesive": {"fleet": fleet},
+        "scenario": {"path": str(PAPER), "text": PAPER.read_text(encoding="utf-8")},
+    }
+    with path.open("xb") as output:
+        recording = Recording(output, info)
+        for at, snapshot in snapshots:
+            recording.write(keys.twin(fleet, "snapshot"), encode(snapshot), at, at)
+        recording.finish()

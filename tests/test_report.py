@@ -6,6 +6,7 @@ distributed trial recorded by ``cohesive record``.
 
 from __future__ import annotations
 
+import tomllib
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,6 +15,7 @@ from typing import Any
 import msgspec
 import numpy as np
 import pytest
+import tomli_w
 from mcap.reader import make_reader
 
 from cohesive.agent.trajectory import filtered_step
@@ -28,7 +30,7 @@ from cohesive.viewer.commands.report import default_folder
 from cohesive.viewer.recorded import read_recording
 from cohesive.viewer.recording import Recording
 from tests.conftest import PAPER, Outcome
-from tests.recording import record_trial
+from tests.recording import record_trial, write_snapshots
 
 FLEET = "rep"
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -167,24 +169,18 @@ def _assert_same_metrics(report: dict[str, Any], sim: dict[str, Any], rel: float
 # --- the acceptance check: a real lockstep trial -----------------------------------------
 
 
-SETTLING = [
-    ("alpha = 0.39", "alpha = 2.0"),
-    ("cutoff = 0.1 ", "cutoff = 0.9 "),
-    ("step = [0.0, 0.5, 0.0]", "step = [0.0, 0.05, 0.0]"),
-]
-"""The paper's trial made to settle within ``SETTLING_DURATION`` (at 4.95 s): a faster DSR law
-and a shorter step of a faster source, under the robots' speed limit."""
 SETTLING_DURATION = 8.0
-"""[s]: 267 steps of δt = 0.03 s."""
+"""[s]: 267 steps of δt = 0.03 s, in which ``settling_scenario``'s trial settles (at 4.95 s)."""
 
 
 def settling_scenario(folder: Path) -> Path:
-    text = PAPER.read_text(encoding="utf-8")
-    for old, new in SETTLING:
-        assert old in text
-        text = text.replace(old, new, 1)
+    """The paper's trial with a faster DSR law (α = 2 1/s) and a shorter step (5 cm) of a
+    faster source (0.9 rad/s), under the robots' speed limit: it settles within 8 s."""
+    data = tomllib.loads(PAPER.read_text(encoding="utf-8"))
+    data["law"]["alpha"] = 2.0
+    data["trajectory"] |= {"cutoff": 0.9, "step": [0.0, 0.05, 0.0]}
     path = folder / "settling.toml"
-    path.write_text(text, encoding="utf-8")
+    path.write_text(tomli_w.dumps(data), encoding="utf-8")
     return path
 
 
@@ -276,24 +272,18 @@ def test_a_real_time_recording_reports_the_speed_the_launcher_measures(
     true[:, :, 1] = speed * times[:, None]
     y = true + rng.uniform(-1.2e-3, 1.2e-3, true.shape) * np.array([0.0, 1.0, 0.0])
     path = tmp_path / "realtime.mcap"
-    info = {
-        "cohesive": {"fleet": FLEET},
-        "scenario": {"path": str(PAPER), "text": PAPER.read_text(encoding="utf-8")},
-    }
-    with path.open("xb") as output:
-        recording = Recording(output, info)
-        for m in range(steps + 1):
-            snapshot = Snapshot(
-                step=m,
-                time=float(times[m]),
-                positions=y[m].astype("<f8").tobytes(),
-                forces=bytes(24 * n),
-                deformation=deformation(y[m]),
-                source=(0.0, 0.0, 0.0),
-            )
-            at = SECOND + round(times[m] * 1e9)
-            recording.write(keys.twin(FLEET, "snapshot"), encode(snapshot), at, at)
-        recording.finish()
+    snapshots = [
+        Snapshot(
+            step=m,
+            time=float(times[m]),
+            positions=y[m].astype("<f8").tobytes(),
+            forces=bytes(24 * n),
+            deformation=deformation(y[m]),
+            source=(0.0, 0.0, 0.0),
+        )
+        for m in range(steps + 1)
+    ]
+    write_snapshots(path, FLEET, ((SECOND + round(s.time * 1e9), s) for s in snapshots))
     report = cohesive("report", str(path), "--json", "--out", str(tmp_path / "figures")).json()
     spanned = np.linalg.norm(y[span:] - y[:-span], axis=2).max(axis=1)
     expected = float((spanned / (times[span:] - times[:-span])).max())

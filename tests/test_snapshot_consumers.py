@@ -34,7 +34,7 @@ from cohesive.viewer.replay import Replay
 from cohesive.viewer.report import analyse
 from cohesive.viewer.scene import layout_of, row_layout
 from tests.conftest import PAPER
-from tests.recording import wait_for, wait_subscribed
+from tests.recording import wait_for, wait_subscribed, write_snapshots
 from tests.runtime import free_endpoint
 
 FLEET = "codec"
@@ -108,20 +108,13 @@ BAD_AT = {5 + 7 * k: kind for k, kind in enumerate(malformed(0))}
 def write_trial(path: Path) -> None:
     """The trial's good snapshots, steps 0…STEPS, each of BAD_AT's steps preceded by its bad
     one (same step, same time), with the scenario in the metadata."""
-    info = {
-        "cohesive": {"fleet": FLEET},
-        "scenario": {"path": str(PAPER), "text": PAPER.read_text(encoding="utf-8")},
-    }
-    with path.open("xb") as output:
-        recording = Recording(output, info)
-        for m in range(STEPS + 1):
-            at = SECOND + m * 30_000_000
-            messages = [snapshot(m)]
-            if m in BAD_AT:
-                messages.insert(0, malformed(m)[BAD_AT[m]])
-            for message in messages:
-                recording.write(keys.twin(FLEET, "snapshot"), encode(message), at, at)
-        recording.finish()
+    logged = []
+    for m in range(STEPS + 1):
+        at = SECOND + m * 30_000_000
+        if m in BAD_AT:
+            logged.append((at, malformed(m)[BAD_AT[m]]))
+        logged.append((at, snapshot(m)))
+    write_snapshots(path, FLEET, logged)
 
 
 @pytest.fixture(scope="module")
