@@ -9,6 +9,7 @@ from __future__ import annotations
 import tomllib
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +30,7 @@ from cohesive.twin.simulate import SimResult, simulate
 from cohesive.viewer.commands.report import default_folder
 from cohesive.viewer.recorded import read_recording
 from cohesive.viewer.recording import Recording
+from cohesive.viewer.report import analyse
 from tests.conftest import PAPER, Outcome
 from tests.recording import record_trial, write_snapshots
 
@@ -352,6 +354,28 @@ def test_one_recording_reports_each_robot(
     assert "jitter p99 [ms]" in text.out
     assert "twin 2 (x 2)" in text.out
     assert f"figures in {tmp_path}" in text.out
+
+
+def test_lost_snapshots_still_count_in_the_settling_time_and_the_speed(tmp_path: Path) -> None:
+    path = settling_scenario(tmp_path)
+    scenario = load_scenario(path)
+    dt, target = scenario.dt, np.array(scenario.trajectory.step)
+    steps, lost = round(SETTLING_DURATION / dt), (40, 41, 42, 120)
+    made = make_recording(tmp_path / "lost.mcap", "dsr", steps, skip=lost, scenario_path=path)
+    values = analyse(read_recording(made.path)).summary()
+    assert values["lost"]["snapshots_missing"] == len(lost)
+    y = made.result.positions
+    assert y is not None
+    outside = np.flatnonzero(
+        np.linalg.norm(y - target, axis=2).max(axis=1) > 0.02 * np.linalg.norm(target)
+    )
+    assert max(lost) < outside[-1] < steps  # the lost steps come before it settles
+    assert values["settling_time_s"] == pytest.approx((outside[-1] + 1) * dt, rel=1e-12)
+    kept = [m for m in range(steps + 1) if m not in lost]
+    moves = [  # over a gap: the mean speed across it
+        np.linalg.norm(y[b] - y[a], axis=1).max() / ((b - a) * dt) for a, b in pairwise(kept)
+    ]
+    assert values["max_speed_m_s"] == pytest.approx(max(moves), rel=1e-12)
 
 
 def test_missing_snapshots_and_malformed_payloads_are_counted(
