@@ -1,4 +1,4 @@
-"""A real-time trial with four agent processes tracks the simulator: D̄ within 5 % over the
+"""A real-time trial with four agent processes tracks the simulator: D̄ within 10 % over the
 same 5 s (D̄ peaks within the first 3 s), its steps δt apart in real time, and every agent's
 loop on its period, with few overruns, its jitter and its sensing age measured and small.
 
@@ -18,12 +18,14 @@ trial still gets a second attempt; a systematic error fails both."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import statistics
 import subprocess
 import sys
 from collections import defaultdict
+from collections.abc import Iterator
 
 import pytest
 import zenoh
@@ -42,8 +44,10 @@ DURATION = 5.0
 STEPS = round(DURATION / SCENARIO.dt)
 PERIOD_MS = 1e3 * SCENARIO.dt
 ATTEMPTS = 2
-TOLERANCE = 0.05
-"""D̄ against the simulator's, relative."""
+TOLERANCE = 0.10
+"""D̄ against the simulator's, relative: +1 to +4 % on a quiet machine, +6.2 and +6.3 % at a
+load of 5 from other work (SCHED_FIFO keeps stalls out, not the extra latency); the baseline
+law in place of the DSR is +900 %."""
 JITTER_BOUND_MS = PERIOD_MS / 3
 """A robot's typical jitter p99 stays below a third of a period [ms] (measured: 0.2–6 ms)."""
 AGE_BOUND_MS = 2 * PERIOD_MS / 3
@@ -128,16 +132,40 @@ def test_realtime_trial_with_four_agents_tracks_the_simulator() -> None:
         PAPER, SCENARIO, SCENARIO.robot_ids, "realtime", "dsr", DURATION, rt_priority=RT_PRIORITY
     )
     attempts: list[list[str]] = []
-    for _ in range(ATTEMPTS):
-        launcher = TimedLauncher(plan, NetworkOptions(listen=(free_endpoint(),)), lambda _: None)
-        try:
-            metrics = launcher.run()
-            assert metrics.count == STEPS + 1
-            agents = [child for child in launcher.children if child.name != "twin"]
-            assert [os.sched_getscheduler(a.process.pid) for a in agents] == [os.SCHED_FIFO] * 4
-            attempts.append(_problems(metrics, launcher, reference))
-        finally:
-            launcher.close()
-        if not attempts[-1]:
-            break
+    endpoint = free_endpoint()
+    with router(endpoint):  # the trial's traffic under SCHED_FIFO too, not in this process
+        for _ in range(ATTEMPTS):
+            attempts.append(_trial(plan, endpoint, reference))
+            if not attempts[-1]:
+                break
     assert not attempts[-1], f"every trial was out of bounds: {attempts}"
+
+
+@contextlib.contextmanager
+def router(endpoint: str) -> Iterator[None]:
+    """``cohesive router`` on ``endpoint`` under SCHED_FIFO, while inside."""
+    process = subprocess.Popen(
+        [sys.executable, "-m", "cohesive.cli", "router", "--listen", endpoint, "--rt-priority",
+         str(RT_PRIORITY)],
+        stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert process.stdout is not None
+        assert process.stdout.readline() == f"router listening on {endpoint}\n"
+        yield
+    finally:
+        process.terminate()
+        process.wait(30)
+
+
+def _trial(plan: Plan, endpoint: str, reference: float) -> list[str]:
+    """One trial through the router at ``endpoint``; what in it is out of bounds."""
+    launcher = TimedLauncher(plan, NetworkOptions(), lambda _: None, router=endpoint)
+    try:
+        metrics = launcher.run()
+        assert metrics.count == STEPS + 1
+        agents = [child for child in launcher.children if child.name != "twin"]
+        assert [os.sched_getscheduler(a.process.pid) for a in agents] == [os.SCHED_FIFO] * 4
+        return _problems(metrics, launcher, reference)
+    finally:
+        launcher.close()

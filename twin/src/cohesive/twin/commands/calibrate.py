@@ -19,6 +19,7 @@ import argparse
 import json
 from typing import TYPE_CHECKING, Any, TextIO
 
+from cohesive.agent.scheduling import add_rt_priority_argument
 from cohesive.cli.flags import add_json_argument, add_scenario_argument, output_file, positive
 
 if TYPE_CHECKING:
@@ -73,10 +74,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="design target [s] (default: the input's law)",
     )
     add_json_argument(parser)
+    add_rt_priority_argument(parser)
 
 
 def run(args: argparse.Namespace, out: TextIO) -> int:
     """Run ``cohesive calibrate``; returns the exit code."""
+    from cohesive.agent.scheduling import apply_rt_priority
     from cohesive.twin.calibration import identification_order, stiffnesses
     from cohesive.twin.law_check import load_network
 
@@ -84,6 +87,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     order = identification_order(scenario)
     rig = _rig(args, scenario)
     ports = _ports(args, scenario)
+    apply_rt_priority(args.rt_priority)  # the probing loop, the drivers and the emulator
     settling = args.settling_time or _dsr_settling_time(scenario, network)
     estimated = stiffnesses(order, _measure(args, scenario, order, rig, ports, out))
     calibrated, gains = _calibrated(scenario, estimated, settling)

@@ -16,20 +16,24 @@ import sys
 import threading
 from typing import TextIO
 
+from cohesive.agent.scheduling import add_rt_priority_argument
 from cohesive.protocols.session import add_router_arguments
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cohesive router``."""
     add_router_arguments(parser)
+    add_rt_priority_argument(parser)
 
 
 def run(args: argparse.Namespace, out: TextIO) -> int:
     """Route until SIGINT or SIGTERM; returns the exit code."""
     from cohesive.agent.process import stop_on_signals
+    from cohesive.agent.scheduling import apply_rt_priority
     from cohesive.protocols.session import open_session, router_options
 
     options = router_options(args)
+    apply_rt_priority(args.rt_priority)  # Zenoh's threads, which carry the trial's traffic
     done = threading.Event()
     with open_session(options, "router"), stop_on_signals(done.set):
         out.write(f"router listening on {', '.join(options.listen)}\n")
