@@ -4,9 +4,15 @@ from __future__ import annotations
 
 import socket
 import subprocess
+import time
 
+import zenoh
+
+from cohesive.protocols import keys
+from cohesive.protocols.errors import UserError
+from cohesive.protocols.messages import MessageError, TwinStatus, decode
 from cohesive.protocols.scenario import load_scenario
-from cohesive.protocols.session import NetworkOptions
+from cohesive.protocols.session import NetworkOptions, open_session
 from cohesive.twin.launcher import Launcher, Plan
 from cohesive.twin.metrics import TrialMetrics
 
@@ -28,6 +34,37 @@ def free_port() -> int:
 def free_endpoint() -> str:
     """A tcp/127.0.0.1 endpoint on a port nothing listens on now."""
     return f"tcp/127.0.0.1:{free_port()}"
+
+
+def wait_for_phase(endpoint: str, fleet: str, phase: str, timeout: float = 120.0) -> None:
+    """Return once the twin of ``fleet`` behind the router at ``endpoint`` reports ``phase``
+    (the router may not be up yet); AssertionError after ``timeout`` [s]."""
+    deadline = time.monotonic() + timeout
+    options = NetworkOptions(connect=(endpoint,), fleet=fleet)
+    while True:
+        try:
+            session = open_session(options, "client")
+            break
+        except UserError:
+            assert time.monotonic() < deadline, f"no router at {endpoint}"
+            time.sleep(0.1)  # until the router is up, bounded by the deadline
+    with session:
+        statuses = session.declare_subscriber(
+            keys.twin(fleet, "status"), zenoh.handlers.FifoChannel(1000)
+        )
+        seen = []
+        while (left := deadline - time.monotonic()) > 0:
+            sample = statuses.try_recv()
+            if sample is None:
+                time.sleep(min(0.05, left))  # polling, bounded by the deadline
+                continue
+            try:
+                seen.append(decode(sample.payload.to_bytes(), TwinStatus).phase)
+            except MessageError:
+                continue
+            if seen[-1] == phase:
+                return
+        raise AssertionError(f"the twin never reported {phase}; it reported {seen}")
 
 
 def leftovers(port: int) -> list[str]:

@@ -12,7 +12,7 @@ from contextlib import contextmanager
 
 import pytest
 
-from tests.runtime import free_endpoint
+from tests.runtime import free_endpoint, wait_for_phase
 
 PAPER = "scenarios/paper.toml"
 pytestmark = pytest.mark.slow
@@ -104,13 +104,9 @@ def test_ctrl_c_ends_a_trial_with_no_orphans() -> None:
     fleet = f"ctrlc-{os.getpid()}"
     up = _cohesive("up", PAPER, "--clock", "realtime", "--duration", "600",
                    "--listen", endpoint, "--fleet", fleet)  # fmt: skip
-    goal = None
     try:
-        for _ in range(200):  # bounded: until the trial answers a goal, i.e. is running
-            goal = _run("goal", "0", "0.5", "0", "--connect", endpoint, "--fleet", fleet)
-            if goal.returncode == 0:
-                break
-        assert goal is not None
+        wait_for_phase(endpoint, fleet, "running")
+        goal = _run("goal", "0", "0.5", "0", "--connect", endpoint, "--fleet", fleet)
         assert goal.returncode == 0, goal.stdout + goal.stderr
         up.send_signal(signal.SIGINT)
         _, err = up.communicate(timeout=30)
