@@ -70,6 +70,23 @@ def largest_norm(vectors: Array) -> float:
     return float(np.sqrt(np.max(np.einsum("ij,ij->i", values, values))))
 
 
+def _spreads_along_one_axis(blocks: Array) -> Array:
+    """``deformation`` of each (n, 3) block of shape (k, n, 3) that spreads along at most one
+    axis; inf for a non-finite block, NaN for the other blocks."""
+    with np.errstate(invalid="ignore"):
+        extents = blocks.max(axis=1) - blocks.min(axis=1)
+    spreads = np.where(np.count_nonzero(extents, axis=1) <= 1, extents.max(axis=1), math.nan)
+    spreads[~np.isfinite(blocks).all(axis=(1, 2))] = math.inf
+    return spreads
+
+
+def _largest_norms(vectors: Array) -> Array:
+    """``largest_norm`` of each (n, 3) block of shape (k, n, 3)."""
+    squares: Array = np.einsum("kij,kij->ki", vectors, vectors)
+    norms: Array = np.sqrt(squares.max(axis=1))
+    return norms
+
+
 def _running_max(current: float, value: float) -> float:
     """max(current, value), where NaN (a diverged run) wins and stays, as in ndarray.max."""
     if math.isnan(current) or math.isnan(value):
@@ -143,6 +160,40 @@ class TrialMetrics:
         self._previous.append((positions, time, step))
         self._step = step
         self.count += 1
+
+    def observe_steps(self, positions: Array, forces: Array) -> None:
+        """Add consecutive samples δt apart, the steps after the last (shape (k, n, 3) each):
+        what ``observe`` gives for each in turn, computed a block at a time."""
+        k = len(positions)
+        if k == 0:
+            return
+        spreads = _spreads_along_one_axis(positions)
+        irregular = np.isnan(spreads)  # sets that need the general diameter
+        for index in np.flatnonzero(irregular):
+            spreads[index] = deformation(positions[index])
+        norms = _largest_norms(forces)
+        self.max_deformation = _running_max(self.max_deformation, float(np.max(spreads)))
+        self.max_force = _running_max(self.max_force, float(np.max(norms)))
+        m = self.count
+        if self._series:
+            self.deformation[m : m + k] = spreads
+            self.largest_force[m : m + k] = norms
+        outside = np.flatnonzero(_largest_norms(positions - self._target) > self._band)
+        if len(outside):
+            self._last_outside = self._step + 1 + int(outside[-1])
+        history = [p for p, _, _ in self._previous]
+        span = self._span
+        chain = np.concatenate([np.array(history).reshape(-1, *positions.shape[1:]), positions])
+        if len(chain) > span:
+            moved = _largest_norms(chain[span:] - chain[:-span]) / (span * self.dt)
+            valid = moved[~np.isnan(moved)]  # as ``max`` in ``observe`` passes over NaN
+            if len(valid):
+                self.max_speed = max(self.max_speed, float(valid.max()))
+        first = self._step + 1
+        for i in range(max(0, k - span), k):
+            self._previous.append((positions[i].copy(), None, first + i))
+        self._step += k
+        self.count += k
 
     @property
     def settling_time(self) -> float | None:

@@ -237,11 +237,14 @@ def _run(
     positions: deque[Array] = deque([np.zeros((n, 3))] * (past + 1), maxlen=past + 1)
     forces: deque[Array] = deque([np.zeros((n, 3))] * (stale_steps + past + 1))
     report_every = max(1, steps // 100)
+    block = Block(n, min(steps + 1, BLOCK_STEPS))
     for m in range(steps + 1):
         y = positions[-1]
         forces.append(network.forces(y))
         forces.popleft()
-        metrics.observe(y, forces[-1])
+        block.add(y, forces[-1])
+        if block.full or m == steps:
+            metrics.observe_steps(*block.take())
         if recorded is not None:
             recorded[m] = y
         if m == steps:
@@ -266,6 +269,36 @@ def _run(
         positions.append(y_next)
         if progress is not None and m % report_every == 0:
             progress(m, steps)
+
+
+BLOCK_STEPS = 256
+"""Samples the metrics take at a time: large enough that numpy, not Python, does the work, and
+small enough to stay in the cache (256 × 1000 robots × 2 × 24 B = 12 MB at most)."""
+
+
+class Block:
+    """Positions and forces of consecutive steps, gathered for ``TrialMetrics.observe_steps``."""
+
+    def __init__(self, robots: int, size: int) -> None:
+        self._positions = np.empty((size, robots, 3))
+        self._forces = np.empty((size, robots, 3))
+        self._count = 0
+
+    @property
+    def full(self) -> bool:
+        """Whether no more samples fit."""
+        return self._count == len(self._positions)
+
+    def add(self, positions: Array, forces: Array) -> None:
+        """Copy one step's positions [m] and forces [N] in."""
+        self._positions[self._count] = positions
+        self._forces[self._count] = forces
+        self._count += 1
+
+    def take(self) -> tuple[Array, Array]:
+        """The samples gathered (views, valid until the next ``add``), and empty the block."""
+        count, self._count = self._count, 0
+        return self._positions[:count], self._forces[:count]
 
 
 def _gain(value: float | None, name: str) -> float:
