@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from cohesive.twin.metrics import deformation, largest_norm
+from cohesive.twin.metrics import TrialMetrics, deformation, largest_norm
 from tests.reference import pairwise_deformation
 
 
@@ -37,3 +39,38 @@ def test_largest_norm_is_the_largest_row_length() -> None:
     forces = np.array([[3.0, 4.0, 0.0], [0.0, 0.0, -6.0], [1.0, 1.0, 1.0]])
     assert largest_norm(forces) == pytest.approx(6.0)
     assert largest_norm(np.array([0.2, -0.9])) == pytest.approx(0.9)
+
+
+@settings(max_examples=60, deadline=None, derandomize=True)
+@given(
+    st.integers(min_value=1, max_value=5),
+    st.integers(min_value=1, max_value=40),
+    st.integers(min_value=1, max_value=4),
+    st.sampled_from(["line", "plane", "space"]),
+    st.integers(min_value=0, max_value=2**31),
+)
+def test_steps_taken_a_block_at_a_time_give_what_one_at_a_time_gives(
+    robots: int, steps: int, span: int, shape: str, seed: int
+) -> None:
+    rng = np.random.default_rng(seed)
+    positions = rng.normal(size=(steps, robots, 3))
+    if shape == "line":
+        positions[:, :, [0, 2]] = 0.0
+    elif shape == "plane":
+        positions[:, :, 2] = 0.0
+    if steps > 2:
+        positions[steps // 2, 0, 1] = np.nan  # a diverged sample
+    forces = rng.normal(size=(steps, robots, 3))
+    target = np.array([0.0, 0.5, 0.0])
+    one, blocks = TrialMetrics(target, 0.03, steps, span), TrialMetrics(target, 0.03, steps, span)
+    for y, f in zip(positions, forces, strict=True):
+        one.observe(y, f)
+    cuts = sorted(rng.choice(np.arange(1, steps + 1), size=min(3, steps), replace=False))
+    for start, end in zip([0, *cuts[:-1]], cuts, strict=True):
+        blocks.observe_steps(positions[start:end], forces[start:end])
+    blocks.observe_steps(positions[cuts[-1] :], forces[cuts[-1] :])
+    np.testing.assert_array_equal(blocks.deformation, one.deformation)
+    np.testing.assert_array_equal(blocks.largest_force, one.largest_force)
+    assert (blocks.settling_time, blocks.count) == (one.settling_time, one.count)
+    for name in ("max_deformation", "max_force", "max_speed"):
+        assert getattr(blocks, name) == pytest.approx(getattr(one, name), rel=1e-15, nan_ok=True)
