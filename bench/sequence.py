@@ -1,5 +1,6 @@
-"""Samples the recorder loses on a faulty link: today's numbered publishers and ``GapCounter``
-(A) against zenoh.ext's advanced publisher and subscriber (B), and what each costs the robot.
+"""Samples the recorder loses on a faulty link: numbered publishers and a gap counter (A, the
+scheme the project used before) against zenoh.ext's advanced publisher and subscriber (B, the
+project's ``cohesive.protocols.sequence``), and what each costs the robot.
 
 A router and a recorder session (a client of it, as ``cohesive record`` is) run in this
 process. Three publisher child processes stand for the robots: each is a client, as an agent
@@ -8,12 +9,13 @@ publishes ``--robots`` RobotState payloads at ``--rate`` from one session, conge
 DROP, as ``agent/transport.py`` does. The children differ only in their publishers:
 
 - *plain*: ``session.declare_publisher``, the baseline of the robot-side cost;
-- *A*: ``CountingPublisher`` (the u64 attachment), recorded with ``GapCounter``;
-- *B*: ``zenoh.ext.declare_advanced_publisher`` with a cache of ``--cache`` samples per key,
-  sample-miss detection with a ``HEARTBEAT`` heartbeat and publisher detection, on a session
-  with timestamping on; recorded by an advanced subscriber with history (late publishers
-  detected) and heartbeat recovery. A plain subscriber on the same keys in the same session
-  tells which of B's samples came live and which were recovered from the cache.
+- *A*: ``CountingPublisher`` (a u64 attachment), recorded with ``GapCounter``;
+- *B*: ``declare_sequenced_publisher`` (an advanced publisher) with a cache of ``--cache``
+  samples per key, sample-miss detection with a ``HEARTBEAT`` heartbeat and publisher
+  detection; recorded by ``declare_recovering_subscriber`` (history of late publishers,
+  heartbeat recovery), as ``cohesive record`` is. Every session has timestamping on. A plain
+  subscriber on the same keys in the same session tells which of B's samples came live and
+  which were recovered from the cache.
 
 Every subscriber's callback only stamps the receipt time and queues the sample, as the
 recorder's does. All three children see the same faults at the same moments (``FAULTS``): a
@@ -52,20 +54,22 @@ from pathlib import Path
 from typing import Any, Literal, Protocol
 
 import zenoh
-import zenoh.ext
 from _common import free_endpoint, guarded_main
 
 from cohesive.protocols import keys
 from cohesive.protocols.errors import UserError
 from cohesive.protocols.messages import RobotState, decode, encode
-from cohesive.protocols.sequence import GapCounter, declare_counting_publisher, sequence_number
+from cohesive.protocols.sequence import (
+    CACHE_SAMPLES,
+    HEARTBEAT,
+    declare_recovering_subscriber,
+    declare_sequenced_publisher,
+)
 from cohesive.protocols.session import NetworkOptions, open_session
 
 Kind = Literal["plain", "counting", "advanced"]
 KINDS: tuple[Kind, ...] = ("plain", "counting", "advanced")
 LABELS: dict[Kind, str] = {"plain": "plain", "counting": "A", "advanced": "B"}
-HEARTBEAT = 1.0
-"""B's heartbeat period [s]: the last sequence number, so a lost last sample is noticed too."""
 PUBLISH_SECONDS = 25.0
 """How long every child publishes [s]."""
 START_DELAY = 0.5
@@ -261,26 +265,41 @@ class PlainPublisher:
         self._publisher.undeclare()  # type: ignore[no-untyped-call]
 
 
-class AdvancedPublisher:
-    """zenoh.ext's advanced publisher, as B would declare it for a robot's state."""
+_NUMBER = struct.Struct("<Q")
+"""A's attachment: the publisher's count, u64 little-endian."""
 
-    def __init__(self, session: zenoh.Session, key: str, cache: int) -> None:
-        self._publisher = zenoh.ext.declare_advanced_publisher(
-            session,
-            key,
-            congestion_control=zenoh.CongestionControl.DROP,
-            cache=zenoh.ext.CacheConfig(cache),
-            sample_miss_detection=zenoh.ext.MissDetectionConfig(
-                heartbeat=HEARTBEAT, sporadic_heartbeat=None
-            ),
-            publisher_detection=True,
-        )
+
+class CountingPublisher:
+    """A: a Zenoh publisher that attaches its count of samples put (from 0)."""
+
+    def __init__(self, publisher: zenoh.Publisher) -> None:
+        self._publisher = publisher
+        self._sent = 0
 
     def put(self, payload: bytes) -> None:
-        self._publisher.put(payload)
+        self._publisher.put(payload, attachment=_NUMBER.pack(self._sent))
+        self._sent += 1
 
     def undeclare(self) -> None:
         self._publisher.undeclare()  # type: ignore[no-untyped-call]
+
+
+class GapCounter:
+    """A's observer: counts skipped in the attachments, over every key."""
+
+    def __init__(self) -> None:
+        self._next: dict[str, int] = {}
+        self.total = 0
+
+    def observe(self, sample: zenoh.Sample) -> None:
+        attachment = sample.attachment
+        if attachment is None:
+            return
+        key, (number,) = str(sample.key_expr), _NUMBER.unpack(attachment.to_bytes())
+        expected = self._next.get(key)
+        if expected is not None and number > expected:
+            self.total += number - expected
+        self._next[key] = number + 1
 
 
 def declare(kind: Kind, session: zenoh.Session, key: str, cache: int) -> Putter:
@@ -289,8 +308,8 @@ def declare(kind: Kind, session: zenoh.Session, key: str, cache: int) -> Putter:
     if kind == "plain":
         return PlainPublisher(session.declare_publisher(key, congestion_control=drop))
     if kind == "counting":
-        return declare_counting_publisher(session, key, congestion_control=drop)
-    return AdvancedPublisher(session, key, cache)
+        return CountingPublisher(session.declare_publisher(key, congestion_control=drop))
+    return declare_sequenced_publisher(session, key, drop, cache)
 
 
 def wait_for_match(session: zenoh.Session, names: Sequence[str], limit: float) -> None:
@@ -366,9 +385,8 @@ def cached_sample_bytes(session: zenoh.Session) -> float:
 def publisher_main(kind: Kind, endpoint: str, robots: int, rate: float, cache: int) -> int:
     """Child mode: connect through the relay, say "ready", publish on "go <t0>", print the
     cost as a JSON line; on "finish" (B also weighs its cache) close and exit."""
-    settings = {"timestamping/enabled": True} if kind == "advanced" else None
     try:
-        session = open_session(NetworkOptions(connect=(endpoint,)), "client", settings)
+        session = open_session(NetworkOptions(connect=(endpoint,)), "client")
     except UserError as exc:  # the relay is gone: the benchmark stopped
         raise RuntimeError(str(exc)) from None
     publishers: list[Putter] = []
@@ -436,7 +454,7 @@ def read_stream(tap: Tap) -> Stream:
     for received_ns, sample in tap.items():
         key = str(sample.key_expr)
         state = decode(sample.payload.to_bytes(), RobotState)
-        gaps.observe(key, sequence_number(sample))
+        gaps.observe(sample)
         stream.received += 1
         mark = (state.robot, state.step)
         if mark in stream.seen:
@@ -460,7 +478,7 @@ class Recorder:
     entities: list[Any]
 
 
-def subscribe(session: zenoh.Session, cache: int) -> Recorder:
+def subscribe(session: zenoh.Session) -> Recorder:
     """Declare every subscription the recorder side needs."""
     taps = {name: Tap() for name in ("plain", "counting", "advanced", "witness")}
     missed: list[int] = []
@@ -469,13 +487,8 @@ def subscribe(session: zenoh.Session, cache: int) -> Recorder:
         session.declare_subscriber(keys.whole_fleet(fleet_of("counting")), taps["counting"]),
         session.declare_subscriber(keys.whole_fleet(fleet_of("advanced")), taps["witness"]),
     ]
-    advanced = zenoh.ext.declare_advanced_subscriber(
-        session,
-        keys.whole_fleet(fleet_of("advanced")),
-        taps["advanced"],
-        history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=cache),
-        recovery=zenoh.ext.RecoveryConfig(periodic_queries=None, heartbeat=True),
-        subscriber_detection=True,
+    advanced = declare_recovering_subscriber(
+        session, keys.whole_fleet(fleet_of("advanced")), taps["advanced"]
     )
     entities += [
         advanced.sample_miss_listener(lambda miss: missed.append(miss.nb)),
@@ -689,7 +702,7 @@ def measure(args: argparse.Namespace) -> Run:
     try:
         relay = FaultRelay(int(router_endpoint.rsplit(":", 1)[1]))
         recorder_session = open_session(NetworkOptions(connect=(router_endpoint,)), "client")
-        recorder = subscribe(recorder_session, args.cache)
+        recorder = subscribe(recorder_session)
         for kind in KINDS:
             children[kind] = Child(kind, relay.endpoint, args)
         for child in children.values():
@@ -837,7 +850,10 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--robots", type=int, default=4, help="state keys, one per robot (default: 4)")
     ap.add_argument("--rate", type=float, default=33.0, help="puts per key [Hz] (default: 33)")
     ap.add_argument(
-        "--cache", type=int, default=100, help="B's cache per key [samples] (default: 100)"
+        "--cache",
+        type=int,
+        default=CACHE_SAMPLES,
+        help=f"B's cache per key [samples] (default: {CACHE_SAMPLES})",
     )
     ap.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     ap.add_argument("--publisher", choices=KINDS, help=argparse.SUPPRESS)

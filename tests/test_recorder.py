@@ -9,6 +9,7 @@ import contextlib
 import json
 import signal
 import struct
+import time
 from collections.abc import Callable, Iterator
 from importlib import metadata
 from pathlib import Path
@@ -32,6 +33,7 @@ from cohesive.protocols.messages import (
     encode,
 )
 from cohesive.protocols.scenario import load_scenario
+from cohesive.protocols.sequence import CACHE_SAMPLES, declare_sequenced_publisher
 from cohesive.protocols.session import NetworkOptions, open_session
 from cohesive.twin.launcher import Plan
 from cohesive.viewer import foxglove_scene
@@ -39,6 +41,7 @@ from cohesive.viewer.recording import CHUNK_SIZE, Recording, schema_name, schema
 from cohesive.viewer.salvage import MAGIC, intact_records, salvage
 from tests.conftest import Outcome
 from tests.recording import TIMEOUT, record_trial, recorder, wait_for, wait_subscribed
+from tests.relay import CuttableRelay
 from tests.runtime import free_endpoint
 
 PAPER = "scenarios/paper.toml"
@@ -334,30 +337,86 @@ def test_record_without_a_router_is_one_line_exit_2(
     assert not out.exists()
 
 
-def test_gaps_in_the_publishers_counts_are_reported_and_kept_in_the_file(
+RATE = 33.0
+"""The robots' state rate [Hz]."""
+CUT = 1.0
+"""How long the robot's link is cut [s]: the 1 s lease, so the router drops the robot."""
+
+
+def step_of(payload: bytes) -> int:
+    """The number a ``numbered`` payload says."""
+    return int(struct.unpack_from("<Q", payload)[0])
+
+
+def steps_on_disk(path: Path) -> set[int]:
+    """The numbers of the payloads in a recording's whole chunks so far."""
+    return {step_of(record.data) for record in recorded_so_far(path)}
+
+
+def record_through_a_cut(out: Path, fleet: str, cache: int) -> tuple[int, list[int], list[str]]:
+    """A robot (a client reaching the router through a relay) puts numbered states at RATE on
+    a sequenced publisher keeping ``cache`` samples; its link is cut for CUT s mid-way, and
+    ``cohesive record`` records. Returns (samples put, numbers a plain subscriber got live,
+    the recorder's last lines), once the last number put is on disk."""
+    endpoint = free_endpoint()
+    key = keys.robot_state(fleet, "r1")
+    live: list[int] = []
+    with router(endpoint) as session, recorder(endpoint, out, fleet) as child:
+        relay = CuttableRelay(int(endpoint.rsplit(":", 1)[1]))
+        witness = session.declare_subscriber(
+            key, lambda sample: live.append(step_of(sample.payload.to_bytes()))
+        )
+        robot = open_session(NetworkOptions(connect=(relay.endpoint,)), "client")
+        publisher = declare_sequenced_publisher(robot, key, zenoh.CongestionControl.DROP, cache)
+        put = 0
+
+        def put_until(done: Callable[[], bool], what: str) -> None:
+            nonlocal put
+            start, deadline = time.monotonic(), time.monotonic() + TIMEOUT
+            while not done():
+                assert time.monotonic() < deadline, f"timed out waiting for {what}"
+                publisher.put(numbered(put))
+                put += 1
+                time.sleep(max(start + put / RATE - time.monotonic(), 0.0))  # the robot's rate
+
+        try:
+            put_until(lambda: len(live) >= 10, "live samples before the cut")
+            relay.cut(CUT)
+            cut_ends = put + round(CUT * RATE)
+            put_until(lambda: put >= cut_ends, "the cut's end")
+            put_until(lambda: bool(live) and live[-1] >= cut_ends, "live samples after the cut")
+            last = put - 1
+            wait_for(lambda: last in steps_on_disk(out), "the last sample on disk")
+            code, lines = child.stop(signal.SIGINT)
+        finally:
+            publisher.undeclare()
+            robot.close()  # type: ignore[no-untyped-call]
+            witness.undeclare()  # type: ignore[no-untyped-call]
+            relay.close()
+    assert code == 0, lines
+    return put, live, lines
+
+
+def test_samples_lost_on_a_cut_link_are_recovered_from_the_publishers_cache(
     tmp_path: Path,
 ) -> None:
-    from cohesive.protocols.sequence import CountingPublisher, GapCounter
+    out = tmp_path / "recovered.mcap"
+    put, live, lines = record_through_a_cut(out, "rc", CACHE_SAMPLES)
+    assert len(set(live)) < put - 10, "the cut lost nothing live"
+    _, messages, info = read_indexed(out)
+    assert {step_of(message.data) for _, _, message in messages} == set(range(put))
+    assert info["gaps"] == {}
+    assert lines[0].endswith("; no gaps in the publishers' counts")
 
+
+def test_samples_beyond_the_publishers_cache_are_reported_and_kept_in_the_file(
+    tmp_path: Path,
+) -> None:
     out = tmp_path / "gaps.mcap"
-    endpoint = free_endpoint()
+    put, _, lines = record_through_a_cut(out, "gp", 3)
+    _, messages, info = read_indexed(out)
+    missing = put - len({step_of(message.data) for _, _, message in messages})
+    assert missing > 0
     key = keys.robot_state("gp", "r1")
-    with router(endpoint) as session, recorder(endpoint, out, "gp") as child:
-        raw = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
-        wait_subscribed(raw)
-        publisher = CountingPublisher(raw)
-        for number in range(60):
-            if number in (20, 40):
-                publisher.sent += 3  # three messages the network "lost"
-            publisher.put(numbered(number))
-        wait_for(lambda: len(recorded_so_far(out)) == 60, "the messages on disk")
-        code, lines = child.stop(signal.SIGINT)
-        publisher.undeclare()
-    assert code == 0, lines
-    assert lines[0].endswith("; 6 messages lost in transit on 1 keys")
-    _, _, info = read_indexed(out)
-    assert info["gaps"] == {key: "6"}
-    counter = GapCounter()  # a restarted publisher counts from 0 again: not a loss
-    for number in (5, 6, 7, 0, 1, 4):
-        counter.observe(key, number)
-    assert counter.lost == {key: 2}
+    assert info["gaps"] == {key: str(missing)}
+    assert lines[0].endswith(f"; {missing} messages lost in transit on 1 keys")

@@ -15,7 +15,7 @@ import zenoh
 
 from cohesive.protocols import keys
 from cohesive.protocols.messages import CommandReply, Health, RobotState, encode
-from cohesive.protocols.sequence import declare_counting_publisher
+from cohesive.protocols.sequence import declare_sequenced_publisher
 
 InboxKind = Literal["tick", "command"]
 
@@ -54,11 +54,9 @@ class ZenohTransport:
     def __init__(self, session: zenoh.Session, fleet: str, robot_id: str, lockstep: bool) -> None:
         self.inbox: queue.SimpleQueue[Inbound] = queue.SimpleQueue()
         drop = zenoh.CongestionControl.DROP
-        self._state = declare_counting_publisher(
-            session, keys.robot_state(fleet, robot_id), congestion_control=drop
-        )
-        self._health = declare_counting_publisher(
-            session, keys.robot_health(fleet, robot_id), congestion_control=drop
+        self._state = declare_sequenced_publisher(session, keys.robot_state(fleet, robot_id), drop)
+        self._health = declare_sequenced_publisher(
+            session, keys.robot_health(fleet, robot_id), drop
         )
         self._command_key = keys.robot_command(fleet, robot_id)
         self._commands = session.declare_queryable(self._command_key, self._on_query)

@@ -5,6 +5,10 @@ launcher (``cohesive up``) or ``cohesive router`` listens on ``DEFAULT_ENDPOINT`
 command connects there as a client, so separate processes find each other with no flags.
 ``--connect``, ``--listen`` and ``--zenoh-config FILE`` (standard Zenoh JSON5) serve real
 networks. Links use a 1 s lease so that a frozen or partitioned robot is noticed within ~1 s.
+Every session stamps what it puts (timestamping on, whatever the file says): the publishers'
+caches that the recorder recovers lost samples from (``sequence.py``) need timestamped samples,
+and agents and twins publish from many kinds of process (their commands, ``cohesive up``'s
+launcher, demo, tests); a stamp costs a clock read per put.
 """
 
 from __future__ import annotations
@@ -83,6 +87,7 @@ def session_config(options: NetworkOptions, mode: Mode) -> zenoh.Config:
         _insert(config, "scouting/gossip/enabled", False, "scouting")
         _insert(config, "transport/link/tx/lease", LEASE_MS, "lease")
         _insert(config, "transport/link/tx/keep_alive", 4, "keep_alive")
+    _insert(config, "timestamping/enabled", True, "timestamping")
     if connect := _connect_endpoints(options, mode):
         _insert(config, "connect/endpoints", list(connect), "--connect")
     if options.listen:

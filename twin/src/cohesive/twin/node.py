@@ -30,7 +30,7 @@ from cohesive.protocols.messages import (
     decode,
     encode,
 )
-from cohesive.protocols.sequence import declare_counting_publisher
+from cohesive.protocols.sequence import SNAPSHOT_CACHE_SAMPLES, declare_sequenced_publisher
 
 Array = npt.NDArray[np.float64]
 LIVELINESS_QUEUE = 100_000
@@ -71,19 +71,16 @@ class TwinNode:
         self.dropped: Counter[str] = Counter()
         self.changed = threading.Event()
         block = zenoh.CongestionControl.BLOCK
-        self._tick = declare_counting_publisher(
-            session, keys.twin(fleet, "tick"), congestion_control=block
-        )
+        self._tick = declare_sequenced_publisher(session, keys.twin(fleet, "tick"), block)
         # Lockstep observers need every step, and the loop waits on the agents anyway; real time
         # must never wait, so there a congested observer loses snapshots instead.
-        self._snapshot = declare_counting_publisher(
+        self._snapshot = declare_sequenced_publisher(
             session,
             keys.twin(fleet, "snapshot"),
-            congestion_control=block if lockstep else zenoh.CongestionControl.DROP,
+            block if lockstep else zenoh.CongestionControl.DROP,
+            SNAPSHOT_CACHE_SAMPLES,
         )
-        self._status = declare_counting_publisher(
-            session, keys.twin(fleet, "status"), congestion_control=block
-        )
+        self._status = declare_sequenced_publisher(session, keys.twin(fleet, "status"), block)
         # The virtual robots' command keys first: once the twin answers, so do they.
         self._entities: list[Any] = [
             session.declare_queryable(keys.robot_command(fleet, rid), self._command_handler(rid))

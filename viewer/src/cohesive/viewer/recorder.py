@@ -16,11 +16,12 @@ from collections.abc import Callable
 
 import numpy as np
 import zenoh
+import zenoh.ext
 
 from cohesive.protocols import keys
 from cohesive.protocols.messages import MessageError, Snapshot, decode
 from cohesive.protocols.scenario import Scenario
-from cohesive.protocols.sequence import GapCounter, sequence_number
+from cohesive.protocols.sequence import MissCounter, declare_recovering_subscriber
 from cohesive.protocols.snapshots import Array, snapshot_arrays
 from cohesive.viewer import foxglove_scene
 from cohesive.viewer.recording import Recording
@@ -33,9 +34,13 @@ class Recorder:
     """Writes every sample on ``cohesive/<fleet>/**`` to ``recording`` between start and stop.
 
     log time = receipt [ns, time.time_ns]; publish time = the sample's Zenoh timestamp (routers
-    stamp what they route) or, without one, the log time. Publishers number their samples
-    (``cohesive.protocols.sequence``); numbers never received are counted in ``gaps`` and
-    written to the recording's "gaps" metadata (key → count) when it stops.
+    stamp what they route) or, without one, the log time. The subscription recovers samples
+    the network lost from the publishers' caches (``cohesive.protocols.sequence``): those
+    arrive late, so their log time is well after their publish time, and they may be written
+    after newer samples of their key. It also fetches the last ``HISTORY_AGE`` s of each
+    publisher it discovers, so a recording started mid-trial begins up to 3 s before its
+    start. Samples missed for good are counted in ``gaps`` and written to the recording's
+    "gaps" metadata (key → count) when it stops.
 
     Every sample is written as received, malformed or not: the file holds what the network
     carried, and its readers (report, replay) drop what they cannot use and count it. Snapshots
@@ -66,14 +71,17 @@ class Recorder:
         """Samples Zenoh delivered (counted by the writer thread as it takes them)."""
         self.written = 0
         """Samples written to the recording."""
-        self.gaps = GapCounter()
-        """Messages the publishers numbered and the recorder never received, per key."""
+        self.gaps = MissCounter()
+        """Messages the publishers sent and the recorder never received, per key."""
         self.malformed = 0
         """Snapshots written that are not valid (counted by the writer thread)."""
         self._on_failure = on_failure
-        self._inbox: queue.SimpleQueue[tuple[int, zenoh.Sample] | None] = queue.SimpleQueue()
-        """(receipt time [ns], sample) pairs; None marks the end."""
-        self._subscriber: zenoh.Subscriber[None] | None = None
+        self._inbox: queue.SimpleQueue[tuple[int, zenoh.Sample | zenoh.ext.Miss] | None] = (
+            queue.SimpleQueue()
+        )
+        """(receipt time [ns], sample or miss report) pairs; None marks the end."""
+        self._subscriber: zenoh.ext.AdvancedSubscriber[None] | None = None
+        self._misses: zenoh.ext.SampleMissListener[None] | None = None
         self._error: Exception | None = None
         self._thread = threading.Thread(target=self._write_all, name="recorder", daemon=True)
 
@@ -82,10 +90,11 @@ class Recorder:
         self._thread.start()
         inbox = self._inbox
 
-        def on_sample(sample: zenoh.Sample) -> None:
-            inbox.put((time.time_ns(), sample))
+        def enqueue(item: zenoh.Sample | zenoh.ext.Miss) -> None:
+            inbox.put((time.time_ns(), item))
 
-        self._subscriber = self.session.declare_subscriber(self.key, on_sample)
+        self._subscriber = declare_recovering_subscriber(self.session, self.key, enqueue)
+        self._misses = self._subscriber.sample_miss_listener(enqueue)
 
     @property
     def backlog(self) -> int:
@@ -94,6 +103,9 @@ class Recorder:
 
     def stop(self) -> None:
         """Unsubscribe, write everything queued, and raise the writer's error if it had one."""
+        if self._misses is not None:
+            self._misses.undeclare()  # type: ignore[no-untyped-call]
+            self._misses = None
         if self._subscriber is not None:
             self._subscriber.undeclare()  # type: ignore[no-untyped-call]
             self._subscriber = None
@@ -132,12 +144,15 @@ class Recorder:
             return True
         return False
 
-    def _write(self, log_time: int, sample: zenoh.Sample) -> None:
+    def _write(self, log_time: int, sample: zenoh.Sample | zenoh.ext.Miss) -> None:
+        if isinstance(sample, zenoh.ext.Miss):
+            self.gaps.missed(sample)
+            return
         self.received += 1
+        self.gaps.saw(sample)
         stamp = sample.timestamp
         publish_time = log_time if stamp is None else stamp.get_time_as_ntp64().as_nanos()
         key, payload = str(sample.key_expr), sample.payload.to_bytes()
-        self.gaps.observe(key, sequence_number(sample))
         self.recording.write(key, payload, log_time, publish_time)
         self.written += 1
         if key == self._snapshot_key:

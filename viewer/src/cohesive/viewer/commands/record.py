@@ -7,8 +7,9 @@ key's message struct; payloads verbatim (msgpack), malformed ones too (the summa
 malformed snapshots); log time = receipt, publish time = the Zenoh timestamp. zstd chunks of
 at most 256 KiB, closed at least once a second: a recorder killed outright loses at most its
 last chunk, and --salvage recovers the rest into an indexed file.
-Publishers number what they send; the recorder reports any gap in those numbers when it ends,
-and writes them into the file's "gaps" metadata. With --scenario it adds a foxglove.SceneUpdate
+Publishers number and cache what they send; the recorder fetches what it missed from their
+caches (late: log time after publish time), reports what it missed for good when it ends, and
+writes that into the file's "gaps" metadata. With --scenario it adds a foxglove.SceneUpdate
 channel (/foxglove/scene, about 10 Hz): the file opens in Foxglove's 3D panel.
 
 examples:
