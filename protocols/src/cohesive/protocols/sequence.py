@@ -25,10 +25,12 @@ cache holds ~1.6 MB."""
 HEARTBEAT = 1.0
 """Period of a publisher's heartbeat [s]: its last number, so that a subscriber notices a lost
 last sample within a second."""
-HISTORY_AGE = 3.0
+HISTORY_AGE = 10.0
 """Oldest sample [s] a subscriber fetches from a publisher it discovers (at its own start, or a
-publisher back from an outage): the caches' 3 s at 33 Hz. It also keeps a subscriber started
-mid-trial from pulling the last 100 s of a 1 Hz key such as health."""
+publisher back from an outage, whose lost samples come back this way). Well beyond the states'
+cache (3 s), because a reconnect on a loaded machine took over 2 s and an age of 3 s then
+dropped the oldest lost sample; it keeps a subscriber started mid-trial from pulling the last
+100 s of a 1 Hz key such as health."""
 
 SourceId = tuple[str, int]
 """A publisher's global id: (Zenoh session id, entity id)."""
