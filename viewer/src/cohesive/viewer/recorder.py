@@ -39,7 +39,7 @@ class Recorder:
     arrive late, so their log time is well after their publish time, and they may be written
     after newer samples of their key. It also fetches the last ``HISTORY_AGE`` s of each
     publisher it discovers, so a recording started mid-trial begins with up to 3 s of each
-    33 Hz key's past (log time before the start). Samples missed for good are counted in
+    33 Hz key's past (publish time before the start). Samples missed for good are counted in
     ``gaps`` and written to the recording's "gaps" metadata (key → count) when it stops.
 
     Every sample is written as received, malformed or not: the file holds what the network
