@@ -48,7 +48,7 @@ def _loop(robot: str, forces: ScriptedForce) -> tuple[AgentLoop, MemoryTransport
 
 
 def _command(transport: MemoryTransport, payload: bytes) -> None:
-    transport.inbox.put(Inbound("command", payload))
+    transport.inbox.put(Inbound(payload))
 
 
 def test_commands_are_validated_and_answered() -> None:

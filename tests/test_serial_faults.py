@@ -68,7 +68,7 @@ def _agent(port: Path) -> Iterator[tuple[AgentLoop, MemoryTransport, SpyDriver]]
     with driver:
         loop = AgentLoop(SCENARIO, ROBOT, SCENARIO.law, lambdas, driver, clock, transport,
                          dropped=dropped)  # fmt: skip
-        transport.inbox.put(Inbound("command", encode(Command(kind="start"))))
+        transport.inbox.put(Inbound(encode(Command(kind="start"))))
         thread = threading.Thread(target=loop.run_realtime, daemon=True)
         thread.start()
         try:

@@ -96,7 +96,7 @@ def test_goals_and_starts_after_a_stop_are_refused_with_the_reason() -> None:
         Command(kind="start"),
         Command(kind="stop"),
     ):
-        transport.inbox.put(Inbound("command", encode(command)))
+        transport.inbox.put(Inbound(encode(command)))
     loop.run_realtime()
     verdicts = [(r.accepted, r.reason.split(":")[0]) for r in transport.replies]
     assert verdicts == [(True, ""), (True, ""), (True, ""), (False, "goal"), (False, "start"),

@@ -1,9 +1,11 @@
-"""The agent loop: read the driver, apply the law, command, publish. One thread, no waiting on
-the network in real time.
+"""The agent loop: read the driver, apply the law, command, publish. No waiting on the network
+in real time.
 
-Real time ticks on the injected clock with absolute deadlines (t0 + m·δt, no drift); an update
-that starts a whole period late counts as an overrun and the loop skips to the next deadline.
-Lockstep ticks when the twin's Tick arrives instead. Either way commands (goal, start, stop,
+Real time runs on the loop's thread and ticks on the injected clock with absolute deadlines
+(t0 + m·δt, no drift); an update that starts a whole period late counts as an overrun and the
+loop skips to the next deadline. Lockstep updates when the twin's Tick arrives instead, on the
+transport's tick thread (a step then costs no hand-off to the loop's thread), while the loop's
+thread answers commands; a lock keeps the two apart. Either way commands (goal, start, stop,
 set-law) are validated and answered between updates, and health goes out once a second.
 """
 
@@ -13,6 +15,7 @@ import math
 import queue
 import threading
 from collections import Counter
+from functools import partial
 
 import numpy as np
 import numpy.typing as npt
@@ -115,6 +118,13 @@ class AgentLoop:
         self._overruns = 0
         self._last_start: float | None = None
         self._last_health = clock.now()
+        self._lock = threading.Lock()
+        """Lockstep: held by the tick thread during an update and by the loop's thread while
+        it answers commands or reports health."""
+        self._ticking = False
+        """Lockstep: whether ticks may still update (cleared, under the lock, on the way out)."""
+        self._tick_error: Exception | None = None
+        """Lockstep: what an update on the tick thread raised; the loop's thread re-raises it."""
 
     def stop(self) -> None:
         """Ask the loop to end after the current update (any thread)."""
@@ -167,25 +177,18 @@ class AgentLoop:
         self.controller.set_law(command.law)
         return ""
 
-    def _drain(self, block_for: float | None = None) -> Inbound | None:
-        """Handle queued commands; return the first tick found (lockstep), if any."""
+    def _queued_commands(self, wait: float) -> list[Inbound]:
+        """The commands in the inbox, waiting up to ``wait`` s for the first (0: not at all)."""
+        inbox = self.transport.inbox
         try:
-            item = (
-                self.transport.inbox.get(timeout=block_for)
-                if block_for
-                else self.transport.inbox.get_nowait()
-            )
+            items = [inbox.get(timeout=wait) if wait > 0.0 else inbox.get_nowait()]
         except queue.Empty:
-            return None
+            return []
         while True:
-            if item.kind == "command":
-                self._handle_command(item)
-            else:
-                return item
             try:
-                item = self.transport.inbox.get_nowait()
+                items.append(inbox.get_nowait())
             except queue.Empty:
-                return None
+                return items
 
     # --- one update ---------------------------------------------------------------------
 
@@ -316,29 +319,53 @@ class AgentLoop:
                 if self._last_start is not None:
                     self._periods.append(began - self._last_start)
             self._last_start = began
-            self._drain()
+            for item in self._queued_commands(0.0):
+                self._handle_command(item)
             self._update(self.steps, self.driver.read(), deadline + dt)
             self._maybe_health()
             index += 1
 
     def run_lockstep(self, poll: float = 0.1) -> None:
-        """Update once per Tick from the twin, until ``stop``; the tick carries the force."""
-        if self._held_force is None or not isinstance(self.clock, FakeClock):
+        """Update once per Tick from the twin, until ``stop``; the tick carries the force.
+        Ticks update on the transport's thread; this one answers commands, waking at least
+        every ``poll`` s [s] to see ``stop`` and send health."""
+        held, clock = self._held_force, self.clock
+        if held is None or not isinstance(clock, FakeClock):
             raise ValueError("lockstep needs a FakeClock and the HeldForce the driver senses")
-        dt = self.scenario.dt
-        while not self.stop_event.is_set():
-            item = self._drain(block_for=poll)
-            self._maybe_health()
-            if item is None:
-                continue
-            try:
-                tick = decode(item.payload, Tick)
-            except MessageError:
+        self._ticking = True
+        self.transport.serve_ticks(partial(self._on_tick, held, clock))
+        try:
+            while not self.stop_event.is_set():
+                items = self._queued_commands(poll)
+                with self._lock:
+                    for item in items:
+                        self._handle_command(item)
+                    self._maybe_health()
+        finally:
+            with self._lock:
+                self._ticking = False
+        if self._tick_error is not None:
+            raise self._tick_error
+
+    def _on_tick(self, held: HeldForce, clock: FakeClock, payload: bytes) -> None:
+        """One lockstep update from a Tick's payload (on the transport's tick thread)."""
+        try:
+            tick = decode(payload, Tick)
+        except MessageError:
+            with self._lock:
                 self.dropped["tick"] += 1
-                continue
-            force = tick.forces.get(self.robot_id)
-            if force is None:
-                continue
-            self._held_force.value = np.array(force, dtype=np.float64)
-            self.clock.set(tick.step * dt)
-            self._update(tick.step, self.driver.read(), None)
+            return
+        force = tick.forces.get(self.robot_id)
+        if force is None:
+            return
+        with self._lock:
+            if not self._ticking:
+                return
+            try:
+                held.value = np.array(force, dtype=np.float64)
+                clock.set(tick.step * self.scenario.dt)
+                self._update(tick.step, self.driver.read(), None)
+            except Exception as exc:  # ends the loop as it would on the loop's own thread
+                self._tick_error = exc
+                self._ticking = False
+                self.stop_event.set()

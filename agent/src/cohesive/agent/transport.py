@@ -1,15 +1,18 @@
-"""The agent's network edge: what it publishes and what reaches its inbox.
+"""The agent's network edge: what it publishes and what reaches the loop.
 
-``ZenohTransport`` declares the robot's keys on a session. Zenoh callbacks only put raw items on
-the inbox (never decode or act there, so no callback blocks another); the loop drains the inbox
-on its own thread. ``MemoryTransport`` is the in-memory double for tests of the loop.
+``ZenohTransport`` declares the robot's keys on a session. Command queries go on the inbox
+untouched (never decoded or acted on in a Zenoh callback, so no callback blocks another); the
+loop drains the inbox on its own thread. Lockstep ticks are the exception: each is handed to
+the loop's handler on the tick subscriber's own thread, which then runs the whole update, so a
+step costs no hand-off between threads. ``MemoryTransport`` is the in-memory double for tests.
 """
 
 from __future__ import annotations
 
 import queue
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Literal, Protocol
+from typing import Any, Protocol
 
 import zenoh
 
@@ -17,23 +20,27 @@ from cohesive.protocols import keys
 from cohesive.protocols.messages import CommandReply, Health, RobotState, encode
 from cohesive.protocols.sequence import declare_counting_publisher
 
-InboxKind = Literal["tick", "command"]
+TickHandler = Callable[[bytes], None]
+"""Takes one lockstep Tick's payload."""
 
 
 @dataclass(frozen=True)
 class Inbound:
-    """One item for the loop: a lockstep tick's payload, or a command query to answer."""
+    """One command for the loop: the query's payload and the Zenoh query to reply to."""
 
-    kind: InboxKind
     payload: bytes
     query: Any = None
-    """The Zenoh query to reply to (commands only)."""
 
 
 class Transport(Protocol):
     """What the agent loop needs from the network."""
 
     inbox: queue.SimpleQueue[Inbound]
+
+    def serve_ticks(self, handler: TickHandler) -> None:
+        """From now on, call ``handler`` with every lockstep Tick's payload, on a thread of the
+        transport's own."""
+        ...
 
     def publish_state(self, state: RobotState) -> None:
         """Send this update's state; never blocks the loop."""
@@ -53,28 +60,33 @@ class ZenohTransport:
 
     def __init__(self, session: zenoh.Session, fleet: str, robot_id: str, lockstep: bool) -> None:
         self.inbox: queue.SimpleQueue[Inbound] = queue.SimpleQueue()
+        self._session = session
+        self._tick_key = keys.twin(fleet, "tick")
         drop = zenoh.CongestionControl.DROP
+        # A lockstep twin waits for every state, so one dropped under congestion would stall
+        # the trial until its step timeout; the tick it answers is sent with BLOCK too.
         self._state = declare_counting_publisher(
-            session, keys.robot_state(fleet, robot_id), congestion_control=drop
+            session,
+            keys.robot_state(fleet, robot_id),
+            congestion_control=zenoh.CongestionControl.BLOCK if lockstep else drop,
         )
         self._health = declare_counting_publisher(
             session, keys.robot_health(fleet, robot_id), congestion_control=drop
         )
         self._command_key = keys.robot_command(fleet, robot_id)
         self._commands = session.declare_queryable(self._command_key, self._on_query)
-        self._ticks = (
-            session.declare_subscriber(keys.twin(fleet, "tick"), self._on_tick)
-            if lockstep
-            else None
-        )
+        self._ticks: zenoh.Subscriber[None] | None = None
         self._token = session.liveliness().declare_token(keys.robot_alive(fleet, robot_id))
 
     def _on_query(self, query: zenoh.Query) -> None:
         payload = query.payload.to_bytes() if query.payload is not None else b""
-        self.inbox.put(Inbound("command", payload, query))
+        self.inbox.put(Inbound(payload, query))
 
-    def _on_tick(self, sample: zenoh.Sample) -> None:
-        self.inbox.put(Inbound("tick", sample.payload.to_bytes()))
+    def serve_ticks(self, handler: TickHandler) -> None:
+        """Subscribe to the twin's ticks; ``handler`` runs on the subscriber's thread."""
+        self._ticks = self._session.declare_subscriber(
+            self._tick_key, lambda sample: handler(sample.payload.to_bytes())
+        )
 
     def publish_state(self, state: RobotState) -> None:
         """Send the state (DROP under congestion: the loop never waits)."""
@@ -105,12 +117,18 @@ class ZenohTransport:
 
 @dataclass
 class MemoryTransport:
-    """An in-memory transport: records what the loop sends; tests put items in the inbox."""
+    """An in-memory transport: records what the loop sends; tests put commands in the inbox
+    and call ``tick_handler`` with ticks."""
 
     inbox: queue.SimpleQueue[Inbound] = field(default_factory=queue.SimpleQueue)
+    tick_handler: TickHandler | None = None
     states: list[RobotState] = field(default_factory=list)
     healths: list[Health] = field(default_factory=list)
     replies: list[CommandReply] = field(default_factory=list)
+
+    def serve_ticks(self, handler: TickHandler) -> None:
+        """Keep the handler for the test to call."""
+        self.tick_handler = handler
 
     def publish_state(self, state: RobotState) -> None:
         """Record the state."""

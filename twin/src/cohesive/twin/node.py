@@ -1,8 +1,10 @@
 """The twin's network edge: presence, robot states in, ticks, snapshots and status out, the
 command queryables for itself and for the robots it simulates, and the sense queryable.
 
-Callbacks only record (presence, the latest state per robot) or enqueue, except the sense
-queryable, which answers in place. Malformed payloads are counted per key kind.
+Callbacks only record (presence, the latest state per robot, a lockstep step's states) or
+enqueue, except the sense queryable, which answers in place. The state callback hands a lockstep
+step over whole, once its last state arrives, so the loop wakes once per step. Malformed
+payloads are counted per key kind.
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ import math
 import queue
 import threading
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -62,8 +64,13 @@ class TwinNode:
         """Robots whose token went away, in order."""
         self.latest: dict[str, Received] = {}
         self._offsets: dict[str, float] = {}
-        self.states: queue.SimpleQueue[Received] = queue.SimpleQueue()
-        """Every state, for the lockstep collector; real time reads only ``latest``."""
+        self.step_states: queue.SimpleQueue[dict[str, RobotState]] = queue.SimpleQueue()
+        """Lockstep: each awaited step's states (robot id → state), once all have arrived; real
+        time reads only ``latest``."""
+        self._awaited_step = -1
+        self._awaited: set[str] = set()
+        """Robots whose state of ``_awaited_step`` has not arrived yet."""
+        self._gathered: dict[str, RobotState] = {}
         self._lockstep = lockstep
         self.commands: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
         """(robot id or "twin", query) for the loop to answer."""
@@ -127,8 +134,30 @@ class TwinNode:
             self._offsets[state.robot] = offset
             received = Received(state, now, state.command_time + offset)
             self.latest[state.robot] = received
-        if self._lockstep:
-            self.states.put(received)
+            step = self._gather(state) if self._lockstep else None
+        if step is not None:
+            self.step_states.put(step)
+
+    def _gather(self, state: RobotState) -> dict[str, RobotState] | None:
+        """Note a lockstep state (under ``lock``); the step's states once it completes them."""
+        if state.step != self._awaited_step or state.robot not in self._awaited:
+            return None
+        self._awaited.discard(state.robot)
+        self._gathered[state.robot] = state
+        return None if self._awaited else self._gathered
+
+    def await_step(self, step: int, robots: Iterable[str]) -> None:
+        """Lockstep: gather the states of ``step`` from ``robots`` into one ``step_states`` item.
+        Call before the step's tick goes out, and only once the previous step is complete."""
+        with self.lock:
+            self._awaited_step = step
+            self._awaited = set(robots)
+            self._gathered = {}
+
+    def missing(self) -> list[str]:
+        """Robots whose state of the awaited step has not arrived, sorted."""
+        with self.lock:
+            return sorted(self._awaited)
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         robot_id = keys.robot_of(str(sample.key_expr))

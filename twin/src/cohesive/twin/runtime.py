@@ -248,20 +248,28 @@ class Twin:
         return Motion(origin, velocity, since, hold).at(when)
 
     def run_lockstep(self, timeout: float) -> None:
-        """Run every step in lockstep; TrialError when an agent misses a step for ``timeout`` s."""
+        """Run every step in lockstep; TrialError when an agent misses a step for ``timeout`` s.
+
+        The tick goes out as soon as the forces are known; the snapshot, the commands and the
+        virtual robots' update follow while the agents compute, off the step's critical path.
+        """
         dt = self.scenario.dt
         positions = self.positions
         for m in range(self.steps + 1):
             forces = self.network.forces(positions)
+            last = m == self.steps or self.finished.is_set()
+            if not last:
+                self.node.await_step(m, self.agents)
+                self.node.publish_tick(
+                    Tick(
+                        step=m,
+                        forces={rid: _vector(forces[k]) for rid, k in self.agent_index.items()},
+                    )
+                )
             self._publish(m, m * dt, positions, forces)
-            if m == self.steps or self.finished.is_set():
+            if last:
                 return
             self.handle_commands()
-            self.node.publish_tick(
-                Tick(
-                    step=m, forces={rid: _vector(forces[k]) for rid, k in self.agent_index.items()}
-                )
-            )
             moved = positions.copy()
             velocity = self.virtual.velocities(positions, forces, self.source.value)
             moved[self.virtual.indices] = positions[self.virtual.indices] + velocity * dt
@@ -272,27 +280,27 @@ class Twin:
         self.positions = positions
 
     def _collect(self, step: int, moved: Array, timeout: float) -> None:
-        pending = set(self.agents)
+        if not self.agents:
+            return
         deadline = self.clock.now() + timeout
-        while pending:
+        while True:
             remaining = deadline - self.clock.now()
             if remaining <= 0.0:
                 raise TrialError(
-                    f"lockstep step {step}: no state from {', '.join(sorted(pending))} "
+                    f"lockstep step {step}: no state from {', '.join(self.node.missing())} "
                     f"within {timeout:g} s"
                 )
             try:
-                received = self.node.states.get(timeout=min(remaining, 0.1))
+                states = self.node.step_states.get(timeout=min(remaining, 0.1))
             except queue.Empty:
                 self.check_presence()
                 self.handle_commands()
                 continue
-            state = received.state
-            if state.step == step and state.robot in pending:
-                pending.discard(state.robot)
-                moved[self.agent_index[state.robot]] = np.add(
+            for robot, state in states.items():
+                moved[self.agent_index[robot]] = np.add(
                     state.origin, np.multiply(state.velocity, self.scenario.dt)
                 )
+            return
 
     def run_realtime(self) -> None:
         """Tick the virtual robots every δt with absolute deadlines until the steps are done."""
