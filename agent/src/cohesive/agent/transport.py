@@ -10,6 +10,7 @@ step costs no hand-off between threads. ``MemoryTransport`` is the in-memory dou
 from __future__ import annotations
 
 import queue
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -118,10 +119,11 @@ class ZenohTransport:
 @dataclass
 class MemoryTransport:
     """An in-memory transport: records what the loop sends; tests put commands in the inbox
-    and call ``tick_handler`` with ticks."""
+    and call ``tick_handler`` with ticks once ``serving`` is set."""
 
     inbox: queue.SimpleQueue[Inbound] = field(default_factory=queue.SimpleQueue)
     tick_handler: TickHandler | None = None
+    serving: threading.Event = field(default_factory=threading.Event)
     states: list[RobotState] = field(default_factory=list)
     healths: list[Health] = field(default_factory=list)
     replies: list[CommandReply] = field(default_factory=list)
@@ -129,6 +131,7 @@ class MemoryTransport:
     def serve_ticks(self, handler: TickHandler) -> None:
         """Keep the handler for the test to call."""
         self.tick_handler = handler
+        self.serving.set()
 
     def publish_state(self, state: RobotState) -> None:
         """Record the state."""

@@ -296,10 +296,10 @@ class Twin:
                 self.check_presence()
                 self.handle_commands()
                 continue
-            for robot, state in states.items():
-                moved[self.agent_index[robot]] = np.add(
-                    state.origin, np.multiply(state.velocity, self.scenario.dt)
-                )
+            rows = [self.agent_index[robot] for robot in states]
+            origin = np.array([state.origin for state in states.values()])
+            velocity = np.array([state.velocity for state in states.values()])
+            moved[rows] = origin + velocity * self.scenario.dt
             return
 
     def run_realtime(self) -> None:
