@@ -316,6 +316,19 @@ def format_table(rows: Sequence[Row]) -> str:
     return "\n".join(lines)
 
 
+def verdict(row: Row, aim: float, busy_rate: float) -> str:
+    """Whether ``row`` meets ``aim`` [steps/s], and the ratio to the busy-core ping-pong rate
+    [round trips/s] measured in the same run: what the aim asks of this machine."""
+    met = "met" if row.steps_per_s >= aim else "NOT met"
+    return (
+        f"aim ≥ {aim:g} steps/s with {row.agents} agents: {met}, {row.steps_per_s:.0f} steps/s "
+        f"({100 * row.steps_per_s / aim:.0f} % of it)\n"
+        f"ratio: {row.steps_per_s:.0f} steps/s ÷ {busy_rate:.0f} ping-pong round trips/s = "
+        f"{row.steps_per_s / busy_rate:.3f}, i.e. one step per {row.round_trips_per_step:.2f} "
+        f"round trips; the aim needs one step per ≤ {busy_rate / aim:.2f} round trips here"
+    )
+
+
 def parser() -> argparse.ArgumentParser:
     """The command line."""
     ap = argparse.ArgumentParser(
@@ -393,6 +406,17 @@ def run(args: argparse.Namespace) -> int:
                 "idle": [p.rate for p in results[1]],
             },
             "results": [asdict(row) for row in rows],
+            "aims": [
+                {
+                    "agents": row.agents,
+                    "steps_per_s": AIM[row.agents],
+                    "met": row.steps_per_s >= AIM[row.agents],
+                    "ratio": row.steps_per_s / busy.rate,
+                    "round_trips_per_step_needed": busy.rate / AIM[row.agents],
+                }
+                for row in rows
+                if row.agents in AIM
+            ],
             "trials": [[asdict(t) for t in trials] for trials in results[2:]],
             "wall_s": wall_s,
         }
@@ -414,12 +438,8 @@ def run(args: argparse.Namespace) -> int:
     print(format_table(rows))
     for row in rows:
         if row.agents in AIM:
-            aim = AIM[row.agents]
-            verdict = "met" if row.steps_per_s >= aim else "NOT met"
-            print(
-                f"\naim ≥ {aim:g} steps/s with {row.agents} agents: {verdict} "
-                f"({100 * row.steps_per_s / aim:.0f} % of it)"
-            )
+            print()
+            print(verdict(row, AIM[row.agents], busy.rate))
     print(f"\nwhole run {wall_s:.1f} s")
     if any(not math.isfinite(row.steps_per_s) for row in rows):
         return 1
