@@ -11,6 +11,7 @@ from typing import Any
 import pytest
 import zenoh
 
+from cohesive.agent import transport
 from cohesive.agent.clock import FakeClock, MonotonicClock
 from cohesive.agent.drivers import HeldForce, Reading, SimDriver
 from cohesive.agent.gains import pinned_eigenvalues
@@ -128,13 +129,16 @@ def test_an_update_that_fails_on_the_tick_thread_ends_the_loop_with_its_error() 
 
 
 class RecordingSession:
-    """Stands in for a Zenoh session: records the options each publisher is declared with."""
+    """Stands in for a Zenoh session (and its advanced publishers): records the congestion
+    control each sequenced publisher is declared with."""
 
     def __init__(self) -> None:
-        self.publishers: dict[str, dict[str, Any]] = {}
+        self.publishers: dict[str, zenoh.CongestionControl] = {}
 
-    def declare_publisher(self, key: str, **options: Any) -> Any:
-        self.publishers[key] = options
+    def declare_sequenced_publisher(
+        self, session: Any, key: str, congestion_control: zenoh.CongestionControl
+    ) -> Any:
+        self.publishers[key] = congestion_control
         return self
 
     def declare_queryable(self, key: str, handler: Any) -> Any:
@@ -158,15 +162,17 @@ class RecordingSession:
     [(True, zenoh.CongestionControl.BLOCK), (False, zenoh.CongestionControl.DROP)],
 )
 def test_a_lockstep_state_is_never_dropped_under_congestion(
-    lockstep: bool, expected: zenoh.CongestionControl
+    lockstep: bool, expected: zenoh.CongestionControl, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """The lockstep twin waits for every state (a dropped one stalls the trial until its step
     timeout); a real-time loop must never wait on the network, so there states may drop."""
     session = RecordingSession()
+    monkeypatch.setattr(
+        transport, "declare_sequenced_publisher", session.declare_sequenced_publisher
+    )
     with ZenohTransport(session, "f", "r2", lockstep):  # type: ignore[arg-type]
         pass
-    options = session.publishers[keys.robot_state("f", "r2")]
-    assert options["congestion_control"] == expected
+    assert session.publishers[keys.robot_state("f", "r2")] == expected
 
 
 def _state(robot: str, step: int, vy: float) -> RobotState:
