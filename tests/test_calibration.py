@@ -13,6 +13,7 @@ import pytest
 
 from cohesive.protocols.scenario import load_scenario, parse_scenario
 from cohesive.twin.calibration import CalibrationError, identification_order, stiffnesses
+from tests.runtime import RT_FLAGS
 
 TRUE = {("r1", "r2"): 4.0, ("r2", "r3"): 6.5, ("r3", "r4"): 5.5}
 
@@ -51,7 +52,7 @@ def test_calibrating_an_emulated_rig_recovers_its_stiffnesses(tmp_path: Path) ->
     out = tmp_path / "calibrated.toml"
     done = subprocess.run(
         [sys.executable, "-m", "cohesive.cli", "calibrate", "scenarios/paper.toml", "--emulate",
-         "--rig", str(rig), "--seed", "5", "--out", str(out), "--json"],
+         "--rig", str(rig), "--seed", "5", "--out", str(out), "--json", *RT_FLAGS],
         capture_output=True, text=True, timeout=180,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr
