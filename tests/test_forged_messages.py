@@ -7,6 +7,7 @@ on a free loopback port; local delivery inside a session needs no second process
 from __future__ import annotations
 
 import queue
+import time
 from collections import Counter
 from collections.abc import Iterator
 
@@ -20,7 +21,7 @@ from cohesive.agent.sensing import QueriedForce
 from cohesive.protocols import keys
 from cohesive.protocols.messages import RobotState, SensedForce, encode
 from cohesive.protocols.session import NetworkOptions, open_session
-from cohesive.twin.node import Received, TwinNode
+from cohesive.twin.node import TwinNode
 from tests.runtime import free_endpoint
 
 FLEET = "forged"
@@ -45,15 +46,19 @@ def _state(robot: str, step: int) -> RobotState:
 
 def test_a_state_on_another_robots_key_is_dropped_and_counted(session: zenoh.Session) -> None:
     with TwinNode(session, FLEET, [], MonotonicClock(), lockstep=True) as node:
+        node.await_step(1, ["r1", "r2"])
         key = keys.robot_state(FLEET, "r1")
-        session.put(key, encode(_state("r2", 0)))  # forged: r2's state on r1's key
+        session.put(key, encode(_state("r2", 1)))  # forged: r2's state on r1's key
         session.put(key, encode(_state("r1", 1)))  # genuine, and after it on the same key
-        first: Received = node.states.get(timeout=WAIT)
-        assert (first.state.robot, first.state.step) == ("r1", 1)
+        deadline = time.monotonic() + WAIT
+        while node.missing() == ["r1", "r2"]:  # until the genuine state is in
+            assert time.monotonic() < deadline, "the genuine state never arrived"
+            time.sleep(0.01)  # polling, bounded by WAIT
+        assert node.missing() == ["r2"]  # the forgery did not stand in for r2
         with pytest.raises(queue.Empty):
-            node.states.get_nowait()
+            node.step_states.get_nowait()
         with node.lock:
-            assert set(node.latest) == {"r1"}
+            assert {rid: r.state.step for rid, r in node.latest.items()} == {"r1": 1}
             assert node.dropped["state"] == 1
 
 
