@@ -4,6 +4,10 @@ deadlines, overrun skipping, and position-target commands."""
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+
 import msgspec
 import numpy as np
 import pytest
@@ -244,3 +248,23 @@ def test_an_update_a_whole_period_late_skips_to_the_next_deadline_and_counts_an_
     assert late.hold_after == pytest.approx(0.5 * dt)
     target = np.add(late.origin, np.multiply(late.velocity, late.hold_after))
     np.testing.assert_allclose(following.position, target, atol=1e-12)
+
+
+def test_health_percentiles_are_numpys_and_import_nothing_on_the_loop() -> None:
+    """The loop's first health report must not import numpy.ma (np.percentile does, 0.1–0.2 s
+    on the loop's thread at the trial's start); its figures are still np.percentile's."""
+    rng = np.random.default_rng(7)
+    samples = [rng.exponential(size=n).tolist() for n in (1, 2, 37, 1000)]
+    script = (
+        "import json, sys\n"
+        "from cohesive.agent.loop import _percentile\n"
+        f"values = [[_percentile(s, q) for q in (50, 99)] for s in {samples!r}]\n"
+        "print(json.dumps({'ma': 'numpy.ma' in sys.modules, 'values': values}))\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, check=True, timeout=60
+    )
+    result = json.loads(done.stdout)
+    assert result["ma"] is False
+    expected = [[float(np.percentile(s, q)) for q in (50, 99)] for s in samples]
+    np.testing.assert_allclose(result["values"], expected, rtol=1e-12)

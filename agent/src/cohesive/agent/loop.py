@@ -58,7 +58,12 @@ MIN_REMAINING = 0.25
 
 
 def _percentile(values: list[float], q: float) -> float:
-    return float(np.percentile(values, q)) if values else 0.0
+    """np.percentile's linear percentile ``q`` [%] of ``values`` (0.0 when empty), without its
+    first call's import of numpy.ma (0.1–0.2 s), which would stall the loop at its first health
+    report."""
+    if not values:
+        return 0.0
+    return float(np.interp(q / 100.0 * (len(values) - 1), np.arange(len(values)), np.sort(values)))
 
 
 def _vector(value: Array) -> tuple[float, float, float]:

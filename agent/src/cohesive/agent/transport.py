@@ -44,7 +44,7 @@ class Transport(Protocol):
         ...
 
     def publish_state(self, state: RobotState) -> None:
-        """Send this update's state; never blocks the loop."""
+        """Send this update's state; in real time it never blocks the loop."""
         ...
 
     def publish_health(self, health: Health) -> None:
@@ -90,7 +90,8 @@ class ZenohTransport:
         )
 
     def publish_state(self, state: RobotState) -> None:
-        """Send the state (DROP under congestion: the loop never waits)."""
+        """Send the state: in real time DROP under congestion, so the loop never waits; in
+        lockstep BLOCK, since the twin waits for every state."""
         self._state.put(encode(state))
 
     def publish_health(self, health: Health) -> None:
