@@ -1,12 +1,17 @@
-"""What the benchmarks share: networks with stable gains, free ports and a guarded main."""
+"""What the benchmarks share: networks with stable gains, free ports, a guarded main and what
+the numbers were measured on."""
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
+import platform
 import socket
 import sys
 from collections.abc import Callable, Sequence
+from importlib import metadata
+from typing import Any
 
 import numpy as np
 
@@ -74,3 +79,15 @@ def guarded_main(
     except (RuntimeError, ArithmeticError, ValueError) as exc:
         print(f"bench/{name}: error: {exc}", file=sys.stderr)
         return 1
+
+
+def machine(**packages: str) -> dict[str, Any]:
+    """What the numbers were measured on: Python, each name's distribution version
+    (name=distribution), the CPU count and the architecture."""
+    versions = {name: metadata.version(dist) for name, dist in packages.items()}
+    return {
+        "python": platform.python_version(),
+        **versions,
+        "cpus": os.cpu_count(),
+        "machine": platform.machine(),
+    }

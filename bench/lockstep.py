@@ -20,8 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -30,13 +28,12 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from functools import partial
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 import msgspec
 import zenoh
-from _common import free_endpoint, guarded_main
+from _common import free_endpoint, guarded_main, machine
 
 from cohesive.protocols.messages import MessageError, TwinStatus, decode
 from cohesive.protocols.scenario import Law, Scenario, parse_scenario
@@ -290,16 +287,6 @@ def make_row(agents: int, path: Path, trials: list[Trial], busy: float, idle: fl
     )
 
 
-def machine() -> dict[str, Any]:
-    """What the numbers were measured on."""
-    return {
-        "python": platform.python_version(),
-        "zenoh": metadata.version("eclipse-zenoh"),
-        "cpus": os.cpu_count(),
-        "machine": platform.machine(),
-    }
-
-
 def format_table(rows: Sequence[Row]) -> str:
     """The trial rows."""
     lines = [
@@ -398,7 +385,7 @@ def run(args: argparse.Namespace) -> int:
         report = {
             "steps": args.steps,
             "repeats": args.repeats,
-            **machine(),
+            **machine(zenoh="eclipse-zenoh"),
             "ping_pong_busy_core": asdict(busy),
             "ping_pong_idle": asdict(idle),
             "ping_pong_rates": {
@@ -423,7 +410,7 @@ def run(args: argparse.Namespace) -> int:
         json.dump(report, sys.stdout, indent=2, ensure_ascii=False)
         print()
         return 0
-    info = machine()
+    info = machine(zenoh="eclipse-zenoh")
     print(
         f"cohesive lockstep trial vs raw Zenoh ping-pong — best of {args.repeats}, "
         f"{args.steps} steps per trial\n"

@@ -20,8 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
-import platform
 import signal
 import subprocess
 import sys
@@ -29,14 +27,13 @@ import threading
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
-from importlib import metadata
 from pathlib import Path
 from types import FrameType
 from typing import Any
 
 import numpy as np
 import zenoh
-from _common import free_endpoint, guarded_main
+from _common import free_endpoint, guarded_main, machine
 
 from cohesive.agent.loop import HEALTH_PERIOD
 from cohesive.protocols.messages import Health, MessageError, TwinStatus, decode
@@ -383,16 +380,6 @@ def json_safe(value: Any) -> Any:
     return value
 
 
-def machine() -> dict[str, Any]:
-    """What the numbers were measured on."""
-    return {
-        "python": platform.python_version(),
-        "zenoh": metadata.version("eclipse-zenoh"),
-        "cpus": os.cpu_count(),
-        "machine": platform.machine(),
-    }
-
-
 def format_report(
     dt: float,
     trial: Trial,
@@ -403,7 +390,7 @@ def format_report(
     loops: int,
 ) -> str:
     """The table."""
-    info = machine()
+    info = machine(zenoh="eclipse-zenoh")
     lines = [
         f"cohesive real-time trial (paper.toml, 4 agents + twin) vs {loops} bare sleep loops — "
         f"δt = {1e3 * dt:g} ms, {duration:g} s each",
@@ -502,7 +489,7 @@ def run(args: argparse.Namespace) -> int:
             "dt": dt,
             "duration": args.duration,
             "loops": args.loops,
-            **machine(),
+            **machine(zenoh="eclipse-zenoh"),
             "agents": asdict(result.agents),
             "idle": asdict(idle),
             "alongside": asdict(loaded) if loaded is not None else None,

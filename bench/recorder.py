@@ -17,20 +17,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import subprocess
 import sys
 import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 import zenoh
-from _common import free_endpoint, guarded_main
+from _common import free_endpoint, guarded_main, machine
 from _publish import payloads, robot_keys
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
@@ -177,17 +174,6 @@ def check_file(path: Path, expected: list[bytes]) -> tuple[int, int]:
     return min(m.log_time for m in messages), len(messages)
 
 
-def machine() -> dict[str, Any]:
-    """What the numbers were measured on."""
-    return {
-        "python": platform.python_version(),
-        "zenoh": metadata.version("eclipse-zenoh"),
-        "mcap": metadata.version("mcap"),
-        "cpus": os.cpu_count(),
-        "machine": platform.machine(),
-    }
-
-
 def best_of(runs: Sequence[Callable[[], Any]], repeats: int) -> list[list[Any]]:
     """Every result of ``repeats`` rounds of ``runs``, interleaved so that all see the same load."""
     results: list[list[Any]] = [[] for _ in runs]
@@ -239,7 +225,7 @@ def run(args: argparse.Namespace) -> int:
             "messages": args.messages,
             "robots": args.robots,
             "repeats": args.repeats,
-            **machine(),
+            **machine(zenoh="eclipse-zenoh", mcap="mcap"),
             "raw": [asdict(r) for r in raws],
             "recorder": [asdict(r) for r in records],
             "recorder_per_s": best.rate,
@@ -252,7 +238,7 @@ def run(args: argparse.Namespace) -> int:
         json.dump(report, sys.stdout, indent=2, ensure_ascii=False)
         print()
         return 0
-    info = machine()
+    info = machine(zenoh="eclipse-zenoh", mcap="mcap")
     print(
         f"cohesive recorder vs a raw MCAP writer — best of {args.repeats}, {args.messages} "
         f"RobotState messages on {args.robots} keys\n"

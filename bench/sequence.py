@@ -35,12 +35,8 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import os
-import platform
 import queue
 import resource
-import select
-import socket
 import statistics
 import struct
 import subprocess
@@ -49,13 +45,13 @@ import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
-from importlib import metadata
 from pathlib import Path
 from typing import Any, Literal, Protocol
 
 import zenoh
-from _common import free_endpoint, guarded_main
+from _common import free_endpoint, guarded_main, machine
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository, for tests.relay
 from cohesive.protocols import keys
 from cohesive.protocols.errors import UserError
 from cohesive.protocols.messages import RobotState, decode, encode
@@ -66,6 +62,7 @@ from cohesive.protocols.sequence import (
     declare_sequenced_publisher,
 )
 from cohesive.protocols.session import NetworkOptions, open_session
+from tests.relay import FaultRelay
 
 Kind = Literal["plain", "counting", "advanced"]
 KINDS: tuple[Kind, ...] = ("plain", "counting", "advanced")
@@ -83,12 +80,10 @@ SETTLE_MAX = 15.0
 GRACE = 10.0
 """Seconds a child gets to finish after being told to, before it is killed."""
 POLL = 0.005
-"""The relay's and the settle loop's polling interval [s]."""
+"""The settle loop's polling interval [s]."""
 MEMORY_PUBLISHERS = 20
 MEMORY_SAMPLES = 1000
 """Extra advanced publishers, and samples cached by each, to weigh B's cache."""
-_LINGER_RESET = struct.pack("ii", 1, 0)
-"""SO_LINGER on, 0 s: close() sends a reset, as a link that fails does."""
 
 
 @dataclass(frozen=True)
@@ -109,107 +104,6 @@ FAULTS = (
 )
 """Short ones (a cut costs a reconnect, a 0.2 s stall only delays), one beyond the 1 s lease,
 and one beyond B's cache (4 s at 33 Hz is 132 samples per key, over the default cache of 100)."""
-
-
-class FaultRelay:
-    """A TCP relay on 127.0.0.1 to ``upstream_port`` that can cut or stall every connection.
-
-    One thread moves the bytes; ``cut`` and ``stall`` may be called from any thread. A cut
-    resets every connection at once and resets new ones on accept for ``seconds``; a stall
-    neither reads nor accepts for ``seconds``, so bytes wait in the kernel's buffers.
-    """
-
-    def __init__(self, upstream_port: int) -> None:
-        self._upstream = ("127.0.0.1", upstream_port)
-        self._listener = socket.create_server(("127.0.0.1", 0))
-        self.endpoint = f"tcp/127.0.0.1:{self._listener.getsockname()[1]}"
-        self._peers: dict[socket.socket, socket.socket] = {}
-        """Each socket → the other end of its connection (relay thread only)."""
-        self._lock = threading.Lock()
-        self._cut_pending = False
-        self._refuse_until = 0.0
-        self._stall_until = 0.0
-        self.connections = 0
-        """Connections relayed so far (a reconnect adds one)."""
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="fault-relay", daemon=True)
-        self._thread.start()
-
-    def cut(self, seconds: float) -> None:
-        """Reset every connection now and refuse new ones for ``seconds``."""
-        with self._lock:
-            self._cut_pending = True
-            self._refuse_until = time.monotonic() + seconds
-
-    def stall(self, seconds: float) -> None:
-        """Stop reading and accepting for ``seconds``."""
-        with self._lock:
-            self._stall_until = time.monotonic() + seconds
-
-    def close(self) -> None:
-        """Stop the thread and close every socket."""
-        self._stop.set()
-        self._thread.join()
-        for sock in list(self._peers):
-            sock.close()
-        self._listener.close()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            with self._lock:
-                now = time.monotonic()
-                cut, self._cut_pending = self._cut_pending, False
-                refusing, stalled = now < self._refuse_until, now < self._stall_until
-            if cut:
-                for sock in list(self._peers):
-                    self._drop(sock)
-            if stalled:
-                self._stop.wait(POLL)
-                continue
-            readable, _, _ = select.select([self._listener, *self._peers], [], [], POLL)
-            for sock in readable:
-                if sock is self._listener:
-                    self._accept(refusing)
-                elif sock in self._peers:
-                    self._forward(sock)
-
-    def _accept(self, refusing: bool) -> None:
-        conn, _ = self._listener.accept()
-        if refusing:
-            conn.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, _LINGER_RESET)
-            conn.close()
-            return
-        try:
-            upstream = socket.create_connection(self._upstream, timeout=1.0)
-        except OSError:
-            conn.close()
-            return
-        for sock in (conn, upstream):
-            sock.settimeout(None)
-            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self._peers[conn], self._peers[upstream] = upstream, conn
-        self.connections += 1
-
-    def _forward(self, sock: socket.socket) -> None:
-        try:
-            data = sock.recv(65536)
-            if data:
-                self._peers[sock].sendall(data)
-                return
-        except OSError:
-            pass
-        self._drop(sock)
-
-    def _drop(self, sock: socket.socket) -> None:
-        """Reset both ends of ``sock``'s connection."""
-        other = self._peers.pop(sock, None)
-        for end in (sock, other):
-            if end is None:
-                continue
-            self._peers.pop(end, None)
-            with contextlib.suppress(OSError):  # already reset by the other side
-                end.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, _LINGER_RESET)
-            end.close()
 
 
 # --- the robot side (child processes) -----------------------------------------------------
@@ -752,16 +646,6 @@ def measure(args: argparse.Namespace) -> Run:
     )
 
 
-def machine() -> dict[str, Any]:
-    """What the numbers were measured on."""
-    return {
-        "python": platform.python_version(),
-        "zenoh": metadata.version("eclipse-zenoh"),
-        "cpus": os.cpu_count(),
-        "machine": platform.machine(),
-    }
-
-
 def fault_label(index: int) -> str:
     if index == 0:
         return "before any fault"
@@ -770,7 +654,7 @@ def fault_label(index: int) -> str:
 
 
 def format_report(run: Run, args: argparse.Namespace) -> str:
-    info = machine()
+    info = machine(zenoh="eclipse-zenoh")
     plain, a, b, b_live = (run.outcomes[k] for k in ("plain", "A", "B", "B live"))
     cost = run.costs
     per_robot_kib = args.cache * run.cached_sample_bytes / 1024
@@ -876,7 +760,7 @@ def run(args: argparse.Namespace) -> int:
             "heartbeat": HEARTBEAT,
             "seconds": PUBLISH_SECONDS,
             "faults": [asdict(fault) for fault in FAULTS],
-            **machine(),
+            **machine(zenoh="eclipse-zenoh"),
             **asdict(result),
         }
         json.dump(report, sys.stdout, indent=2, ensure_ascii=False)

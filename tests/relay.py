@@ -1,4 +1,5 @@
-"""A loopback TCP relay whose connections a test can cut, as a failing link would."""
+"""A loopback TCP relay whose connections a test or a benchmark can cut or stall, as a failing
+link would."""
 
 from __future__ import annotations
 
@@ -15,21 +16,28 @@ _LINGER_RESET = struct.pack("ii", 1, 0)
 """SO_LINGER on, 0 s: close() sends a reset."""
 
 
-class CuttableRelay:
-    """Relays ``endpoint`` (tcp/127.0.0.1:<free port>) to 127.0.0.1:``upstream_port`` on one
-    thread. ``cut(seconds)`` resets every connection and refuses new ones for ``seconds``.
-    ``close`` on every exit path."""
+class FaultRelay:
+    """A TCP relay on 127.0.0.1 to ``upstream_port`` that can cut or stall every connection.
+
+    One thread moves the bytes; ``cut`` and ``stall`` may be called from any thread. A cut
+    resets every connection at once and resets new ones on accept for ``seconds``; a stall
+    neither reads nor accepts for ``seconds``, so bytes wait in the kernel's buffers.
+    """
 
     def __init__(self, upstream_port: int) -> None:
         self._upstream = ("127.0.0.1", upstream_port)
         self._listener = socket.create_server(("127.0.0.1", 0))
         self.endpoint = f"tcp/127.0.0.1:{self._listener.getsockname()[1]}"
         self._peers: dict[socket.socket, socket.socket] = {}
+        """Each socket → the other end of its connection (relay thread only)."""
         self._lock = threading.Lock()
         self._cut_pending = False
         self._refuse_until = 0.0
+        self._stall_until = 0.0
+        self.connections = 0
+        """Connections relayed so far (a reconnect adds one)."""
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="relay", daemon=True)
+        self._thread = threading.Thread(target=self._run, name="fault-relay", daemon=True)
         self._thread.start()
 
     def cut(self, seconds: float) -> None:
@@ -37,6 +45,11 @@ class CuttableRelay:
         with self._lock:
             self._cut_pending = True
             self._refuse_until = time.monotonic() + seconds
+
+    def stall(self, seconds: float) -> None:
+        """Stop reading and accepting for ``seconds``."""
+        with self._lock:
+            self._stall_until = time.monotonic() + seconds
 
     def close(self) -> None:
         """Stop the thread and close every socket."""
@@ -49,11 +62,15 @@ class CuttableRelay:
     def _run(self) -> None:
         while not self._stop.is_set():
             with self._lock:
+                now = time.monotonic()
                 cut, self._cut_pending = self._cut_pending, False
-                refusing = time.monotonic() < self._refuse_until
+                refusing, stalled = now < self._refuse_until, now < self._stall_until
             if cut:
                 for sock in list(self._peers):
                     self._drop(sock)
+            if stalled:
+                self._stop.wait(POLL)
+                continue
             readable, _, _ = select.select([self._listener, *self._peers], [], [], POLL)
             for sock in readable:
                 if sock is self._listener:
@@ -72,8 +89,11 @@ class CuttableRelay:
         except OSError:
             conn.close()
             return
-        upstream.settimeout(None)
+        for sock in (conn, upstream):
+            sock.settimeout(None)
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self._peers[conn], self._peers[upstream] = upstream, conn
+        self.connections += 1
 
     def _forward(self, sock: socket.socket) -> None:
         try:

@@ -41,7 +41,7 @@ from cohesive.viewer.recording import CHUNK_SIZE, Recording, schema_name, schema
 from cohesive.viewer.salvage import MAGIC, intact_records, salvage
 from tests.conftest import Outcome
 from tests.recording import TIMEOUT, record_trial, recorder, wait_for, wait_subscribed
-from tests.relay import CuttableRelay
+from tests.relay import FaultRelay
 from tests.runtime import free_endpoint
 
 PAPER = "scenarios/paper.toml"
@@ -362,7 +362,7 @@ def record_through_a_cut(out: Path, fleet: str, cache: int) -> tuple[int, list[i
     key = keys.robot_state(fleet, "r1")
     live: list[int] = []
     with router(endpoint) as session, recorder(endpoint, out, fleet) as child:
-        relay = CuttableRelay(int(endpoint.rsplit(":", 1)[1]))
+        relay = FaultRelay(int(endpoint.rsplit(":", 1)[1]))
         witness = session.declare_subscriber(
             key, lambda sample: live.append(step_of(sample.payload.to_bytes()))
         )
