@@ -9,17 +9,19 @@ The margins come from trials measured on this 2-core machine. The baseline's D̄
 the rig and to the machine: 0.0583–0.0623 m against the simulator's 0.0582 m (+0 to +7 %). The
 DSR's is not: a clean trial gives 1.1–1.3 × the simulator's 0.00563 m (motor lag, encoder
 counts, load-cell noise), but a stall of a process during the first seconds, when D peaks, can
-triple it. The control processes run under SCHED_FIFO (``--rt-priority``) as on a robot, which
-keeps other processes from stalling them, and a DSR check passes when one of two trials (for
-repeated trials: the best seed) is within 0.7–1.6 × the simulator's. Each check fails the
-baseline law run in place of the DSR (about 10 ×) and a deformation twice what it is (2.3 × or
-more)."""
+multiply it by 3–6. The control processes run under SCHED_FIFO (``--rt-priority``) as on a robot,
+which keeps other processes from stalling them, but not the virtual machine's host: a trial whose
+agents report a loop jitter p99 above STALL_MS was stalled, and is run again (at most ATTEMPTS
+trials, and every one stalled fails). The first unstalled DSR trial (for repeated trials: the
+best seed) must land within 0.7–1.6 × the simulator's. Each check fails the baseline law run in
+place of the DSR (about 10 ×) and a deformation twice what it is (2.3 × or more)."""
 
 from __future__ import annotations
 
 import json
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -31,8 +33,10 @@ from tests.runtime import RT_FLAGS, free_endpoint
 pytestmark = pytest.mark.slow
 
 PAPER = "scenarios/paper.toml"
-ATTEMPTS = 2
-"""A machine's stall can spoil a real-time DSR trial, so one gets a second attempt."""
+ATTEMPTS = 4
+"""Real-time DSR trials run until one was not stalled, at most this many."""
+STALL_MS = 10.0
+"""A trial whose agents' loop jitter p99 passed this [ms], a third of δt, was stalled."""
 DURATION = 5.0
 """Each trial's length [s]."""
 BASELINE_MARGIN = 0.10
@@ -72,6 +76,18 @@ def _dsr_problem(value: float, simulated: float) -> str:
     return "" if low <= ratio <= high else f"DSR D̄ {ratio:.2f} × the simulator's"
 
 
+def _unstalled(trial: Callable[[], dict[str, Any]]) -> dict[str, Any]:
+    """The first of up to ATTEMPTS runs of ``trial`` whose loop jitter p99 stayed within
+    STALL_MS; AssertionError when every one was stalled."""
+    stalled = []
+    for _ in range(ATTEMPTS):
+        result = trial()
+        if result["loop_jitter_p99_ms"] <= STALL_MS:
+            return result
+        stalled.append(round(result["loop_jitter_p99_ms"], 1))
+    raise AssertionError(f"every trial was stalled: loop jitter p99 {stalled} ms > {STALL_MS} ms")
+
+
 def test_mixed_trial_two_emulated_robots_and_two_soft_agents() -> None:
     simulated = _simulated(DURATION)
 
@@ -88,19 +104,12 @@ def test_mixed_trial_two_emulated_robots_and_two_soft_agents() -> None:
     assert baseline["virtual"] == []
     assert baseline["law"] == "baseline"
     assert not _baseline_problem(baseline["max_deformation_m"], simulated["baseline"])
-    attempts = []
-    for _ in range(ATTEMPTS):
-        dsr = trial("dsr")
-        assert dsr["law"] == "dsr"
-        value = dsr["max_deformation_m"]
-        reduction = 1.0 - value / baseline["max_deformation_m"]
-        problem = _dsr_problem(value, simulated["dsr"])
-        if reduction < 0.8:
-            problem += f" reduction {100 * reduction:.1f} %"
-        attempts.append(problem)
-        if not problem:
-            break
-    assert not attempts[-1], attempts
+    dsr = _unstalled(lambda: trial("dsr"))
+    assert dsr["law"] == "dsr"
+    value = dsr["max_deformation_m"]
+    reduction = 1.0 - value / baseline["max_deformation_m"]
+    assert not _dsr_problem(value, simulated["dsr"]), dsr
+    assert reduction >= 0.8, f"reduction {100 * reduction:.1f} %"
 
 
 def test_repeated_trials_report_mean_and_spread_for_both_laws() -> None:
@@ -134,24 +143,21 @@ def test_robots_on_given_serial_ports(tmp_path: Path) -> None:
          str(tmp_path), *RT_FLAGS],
         stdout=subprocess.PIPE, text=True,
     )  # fmt: skip
-    attempts = []
     try:
         assert emulator.stdout is not None
         ports = dict(line.split() for line in iter(emulator.stdout.readline, "ready\n"))
         assert set(ports) == {"r3", "r4"}
-        for _ in range(ATTEMPTS):
-            result = _cohesive(
+        result = _unstalled(
+            lambda: _cohesive(
                 "up", PAPER, "--serial", f"r3={ports['r3']}", "--serial", f"r4={ports['r4']}",
                 "--agents", "none", "--duration", "3", "--json", *RT_FLAGS, "--listen",
                 free_endpoint(), timeout=120,
-            )  # fmt: skip
-            assert result["agents"] == ["r3", "r4"]
-            assert result["hardware"] == ["r3", "r4"]
-            assert result["virtual"] == ["r1", "r2"]
-            attempts.append(_dsr_problem(result["max_deformation_m"], simulated["dsr"]))
-            if not attempts[-1]:
-                break
+            )
+        )  # fmt: skip
     finally:
         emulator.terminate()
         emulator.wait(10)
-    assert not attempts[-1], attempts
+    assert result["agents"] == ["r3", "r4"]
+    assert result["hardware"] == ["r3", "r4"]
+    assert result["virtual"] == ["r1", "r2"]
+    assert not _dsr_problem(result["max_deformation_m"], simulated["dsr"]), result

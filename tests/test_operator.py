@@ -106,7 +106,12 @@ def test_ctrl_c_ends_a_trial_with_no_orphans() -> None:
                    "--listen", endpoint, "--fleet", fleet)  # fmt: skip
     try:
         wait_for_phase(endpoint, fleet, "running")
-        goal = _run("goal", "0", "0.5", "0", "--connect", endpoint, "--fleet", fleet)
+        # The robots refuse goals through the warm-up, until the trial's own goal is out;
+        # retry (bounded) while they say so.
+        for _ in range(20):
+            goal = _run("goal", "0", "0.5", "0", "--connect", endpoint, "--fleet", fleet)
+            if "trial not started yet" not in goal.stdout:
+                break
         assert goal.returncode == 0, goal.stdout + goal.stderr
         up.send_signal(signal.SIGINT)
         _, err = up.communicate(timeout=30)
