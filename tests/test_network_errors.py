@@ -4,6 +4,8 @@ on one line, with exit code 2, and none of Zenoh's Rust source paths."""
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import socket
 import subprocess
 import sys
@@ -12,6 +14,8 @@ from pathlib import Path
 
 import pytest
 
+from cohesive.protocols.errors import UserError
+from cohesive.protocols.session import NetworkOptions, session_config
 from tests.conftest import PAPER
 from tests.runtime import free_endpoint
 
@@ -24,7 +28,8 @@ NO_ROUTER = "cannot open a Zenoh session, no router answers"
 
 CASES: dict[str, tuple[list[str], str, str]] = {
     # name: (argv, the --zenoh-config file's text ("" for none), how stderr's line starts);
-    # {taken}, {closed} and {config} stand for the held endpoint, CLOSED and the file.
+    # {taken}, {closed}, {port}, {config} and {tmp} stand for the held endpoint, CLOSED, its port,
+    # the file and the test's folder.
     "up listens on a taken port": (
         ["up", SCENARIO, "--clock", "lockstep", "--listen", "{taken}"],
         "",
@@ -71,9 +76,36 @@ CASES: dict[str, tuple[list[str], str, str]] = {
         f"--zenoh-config {{config}}: connect {{closed}}: {NO_ROUTER}",
     ),
     "zenoh config listening on a taken port": (
-        ["agent", SCENARIO, "--robot", "r1", "--connect", "{closed}", "--zenoh-config", "{config}"],
+        ["router", "--zenoh-config", "{config}"],
         "{{listen: {{endpoints: ['{taken}']}}}}",
         "--zenoh-config {config}: listen endpoint {taken}: address in use",
+    ),
+    **{
+        f"{command} off loopback without --secure": (
+            [*argv, "--listen", "tcp/0.0.0.0:{port}"],
+            "",
+            "--listen tcp/0.0.0.0:{port}: not a loopback address; secure the fleet with --secure",
+        )
+        for command, argv in (
+            ("router", ["router"]),
+            ("up", ["up", SCENARIO, "--clock", "lockstep"]),
+            ("demo", ["demo", "--duration", "1", "--out", "{tmp}/demo"]),
+        )
+    },
+    "a config file off loopback without --secure": (
+        ["router", "--zenoh-config", "{config}"],
+        "{{listen: {{endpoints: ['tcp/0.0.0.0:{port}']}}}}",
+        "--listen tcp/0.0.0.0:{port}: not a loopback address",
+    ),
+    "an identity without --secure": (
+        [*GOAL, "--identity", "observer"],
+        "",
+        "--identity: needs --secure DIR",
+    ),
+    "a key folder that is not there": (
+        [*GOAL, "--secure", "{tmp}/nowhere"],
+        "",
+        "--secure {tmp}/nowhere: no such folder; make one with cohesive keys init",
     ),
 }
 
@@ -92,7 +124,8 @@ def taken() -> Iterator[str]:
 def test_session_errors_name_the_flag(case: str, taken: str, tmp_path: Path) -> None:
     argv, config_text, expected = CASES[case]
     config = tmp_path / "zenoh.json5"
-    names = {"taken": taken, "closed": CLOSED, "config": str(config)}
+    port = CLOSED.rpartition(":")[2]
+    names = {"taken": taken, "closed": CLOSED, "config": str(config), "port": port, "tmp": tmp_path}
     config.write_text(config_text.format(**names), encoding="utf-8")
     done = subprocess.run(
         [sys.executable, "-m", "cohesive.cli", *(arg.format(**names) for arg in argv)],
@@ -107,3 +140,16 @@ def test_session_errors_name_the_flag(case: str, taken: str, tmp_path: Path) -> 
     assert ".rs:" not in done.stderr
     assert "Traceback" not in done.stderr
     assert done.returncode == 2
+
+
+def test_insecure_lets_a_router_listen_off_loopback_and_tls_needs_no_flag() -> None:
+    exposed = NetworkOptions(listen=("tcp/0.0.0.0:7447",))
+    with pytest.raises(UserError, match="not a loopback address"):
+        exposed.for_router()
+    for allowed in (
+        dataclasses.replace(exposed, insecure=True),
+        NetworkOptions(listen=("tls/0.0.0.0:7447",)),  # TLS from a --zenoh-config file
+        NetworkOptions(listen=("tcp/[::1]:7447", "tcp/localhost:7448")),
+    ):
+        listens = session_config(allowed.for_router(), "router").get_json("listen/endpoints")
+        assert json.loads(listens) == list(allowed.listen)

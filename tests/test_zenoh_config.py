@@ -1,6 +1,8 @@
 """``--zenoh-config FILE`` is applied: its connect endpoint and credentials take an operator
 command to a router that demands them (and wrong credentials are refused in one line), a router
-started with it demands the credentials it gives, and a router listens where it says.
+started with it demands the credentials it gives, and a router listens where it says. The file
+is laid over the embedded defaults: what it sets wins, and scouting off and the 1 s lease stay
+where it says nothing.
 
 The test's own router and clients are configured here with zenoh's API, not with the code under
 test. Loopback and free ports only; every file turns multicast scouting off."""
@@ -26,7 +28,7 @@ from tests.runtime import free_endpoint
 FLEET = "configured"
 USER, PASSWORD = "operator", "s3cret"
 QUIET = {"scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}}}
-"""Isolation: a file replaces the embedded defaults, multicast scouting included."""
+"""Isolation spelled out in a file, as a user who does not rely on the defaults writes it."""
 
 
 def _config(settings: dict[str, Any]) -> zenoh.Config:
@@ -144,3 +146,22 @@ def test_a_router_listens_where_its_config_file_says(tmp_path: Path) -> None:
     options = NetworkOptions(config_file=str(config)).for_router()  # cohesive router, up, demo
     listens = json.loads(session_config(options, "router").get_json("listen/endpoints"))
     assert listens == [endpoint]
+
+
+def test_a_config_file_overlays_the_defaults_where_it_says_nothing(tmp_path: Path) -> None:
+    endpoint = free_endpoint()
+    config = tmp_path / "client.json5"
+    config.write_text(
+        "// only where the router is, and a slower lease\n"
+        f"{{connect: {{endpoints: ['{endpoint}']}},\n"
+        " transport: {link: {tx: {lease: 3000}}}}\n",
+        encoding="utf-8",
+    )
+    built = session_config(NetworkOptions(config_file=str(config)), "client")
+    zenohs_default = zenoh.Config()
+    for key in ("scouting/multicast/enabled", "scouting/gossip/enabled"):
+        assert json.loads(zenohs_default.get_json(key)) is not False  # Zenoh: on
+        assert json.loads(built.get_json(key)) is False, key
+    assert json.loads(built.get_json("transport/link/tx/keep_alive")) == 4
+    assert json.loads(built.get_json("transport/link/tx/lease")) == 3000
+    assert json.loads(built.get_json("connect/endpoints")) == [endpoint]

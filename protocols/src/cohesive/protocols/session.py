@@ -3,8 +3,11 @@
 The default is isolated on loopback: multicast scouting and gossip off, explicit endpoints. A
 launcher (``cohesive up``) or ``cohesive router`` listens on ``DEFAULT_ENDPOINT``; every other
 command connects there as a client, so separate processes find each other with no flags.
-``--connect``, ``--listen`` and ``--zenoh-config FILE`` (standard Zenoh JSON5) serve real
-networks. Links use a 1 s lease so that a frozen or partitioned robot is noticed within ~1 s.
+``--connect``, ``--listen`` and ``--zenoh-config FILE`` (standard Zenoh JSON5, laid over the
+defaults: what it sets wins, the rest stays) serve real networks, and ``--secure DIR`` makes
+every link mTLS as one identity of the fleet's key folder (``tls.py``); plain links off loopback
+need ``--insecure``. Links use a 1 s lease so that a frozen or partitioned robot is noticed
+within ~1 s.
 Every session stamps what it puts (timestamping on, whatever the file says): the publishers'
 caches that the recorder recovers lost samples from (``sequence.py``) need timestamped samples,
 and agents and twins publish from many kinds of process (their commands, ``cohesive up``'s
@@ -14,18 +17,27 @@ launcher, demo, tests); a stamp costs a clock read per put.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import os
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
+import json5
 import zenoh
 
+from cohesive.protocols.endpoints import is_loopback
 from cohesive.protocols.errors import UserError
 from cohesive.protocols.keys import DEFAULT_FLEET, check_fleet
+from cohesive.protocols.tls import TlsFiles, identity_files, refusal, require_tls, tls_settings
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+DEFAULT_SECURE_ENDPOINT = "tls/127.0.0.1:7447"
+"""The default endpoint of a secured fleet (--secure)."""
+SECURE_ENV = "COHESIVE_SECURE"
+"""The environment variable that stands for --secure DIR."""
 LEASE_MS = 1000
 """Link lease [ms]; with 4 keep-alives per lease a silent peer is dropped in about 1 s."""
 
@@ -40,25 +52,79 @@ class NetworkOptions:
     listen: tuple[str, ...] = ()
     config_file: str | None = None
     fleet: str = DEFAULT_FLEET
+    tls: TlsFiles | None = None
+    """mTLS as one identity of a fleet's key folder (--secure), or plain links."""
+    secure: str | None = None
+    """The key folder behind ``tls`` (passed on to the processes a launcher starts)."""
+    insecure: bool = False
+    """--insecure: listening off loopback without --secure is allowed."""
+
+    @property
+    def default_endpoint(self) -> str:
+        """Where a client connects and a router listens when no flag or file says."""
+        return DEFAULT_SECURE_ENDPOINT if self.tls else DEFAULT_ENDPOINT
+
+    def joining(self, endpoint: str, identity: str) -> NetworkOptions:
+        """The options of a client of the router at ``endpoint``, as ``identity`` when the
+        fleet is secured."""
+        tls = identity_files(self.secure, identity) if self.secure else None
+        return dataclasses.replace(self, connect=(endpoint,), listen=(), tls=tls)
+
+    def child_argv(self, endpoint: str) -> list[str]:
+        """The flags that make a process started by a launcher a client of its router at
+        ``endpoint``: the same fleet, key folder and config file (its own identity)."""
+        argv = ["--connect", endpoint, "--fleet", self.fleet]
+        argv += ["--secure", self.secure] if self.secure else []
+        return argv + (["--zenoh-config", self.config_file] if self.config_file else [])
 
     def for_router(self) -> NetworkOptions:
         """The options a router uses: listen where --listen says, else where the config file
-        says, else on the default endpoint."""
-        listen = self.listen or _file_listen_endpoints(self.config_file) or (DEFAULT_ENDPOINT,)
-        return NetworkOptions(
-            connect=self.connect,
-            listen=listen,
-            config_file=self.config_file,
-            fleet=self.fleet,
-        )
+        says, else on the default endpoint. UserError for plain links off loopback without
+        --insecure."""
+        _refuse_exposure(self, "router")
+        if self.listening:
+            return self
+        return dataclasses.replace(self, listen=(self.default_endpoint,))
+
+    @property
+    def listening(self) -> tuple[str, ...]:
+        """Where a router with these options listens: --listen, else the config file's."""
+        return self.listen or _file_listen_endpoints(self.config_file)
 
 
-def _config_file(path: str) -> zenoh.Config:
-    """The Zenoh config in ``path``; UserError naming --zenoh-config when it cannot be read."""
+DEFAULTS: dict[str, object] = {
+    "scouting/multicast/enabled": False,
+    "scouting/gossip/enabled": False,
+    "transport/link/tx/lease": LEASE_MS,
+    "transport/link/tx/keep_alive": 4,
+}
+"""The embedded defaults (Zenoh config key → value); a --zenoh-config file overrides each one it
+sets and keeps the others."""
+
+
+def _config_file(path: str) -> tuple[zenoh.Config, dict[str, Any]]:
+    """The Zenoh config in ``path`` and the settings the file spells out; UserError naming
+    --zenoh-config when it cannot be read."""
     try:
-        return zenoh.Config.from_file(path)
+        config = zenoh.Config.from_file(path)
     except Exception as exc:  # zenoh raises its own error type for bad JSON5
         raise UserError(f"--zenoh-config {path}: {_zenoh_reason(exc)}") from None
+    try:
+        with open(path, encoding="utf-8") as file:
+            settings = json5.load(file)
+    except ValueError as exc:  # Zenoh reads YAML too; the overlay needs JSON5
+        raise UserError(f"--zenoh-config {path}: not JSON5 ({exc}); write it as JSON5") from None
+    return config, settings if isinstance(settings, dict) else {}
+
+
+def _lookup(settings: Mapping[str, Any], key: str) -> Any:
+    """The value at ``key`` (slash-separated) in a file's settings, or None when it is unset."""
+    value: Any = settings
+    for part in key.split("/"):
+        if not isinstance(value, Mapping) or part not in value:
+            return None
+        value = value[part]
+    return value
 
 
 def _file_listen_endpoints(path: str | None) -> tuple[str, ...]:
@@ -66,40 +132,57 @@ def _file_listen_endpoints(path: str | None) -> tuple[str, ...]:
     none when the file leaves them at Zenoh's default (every interface)."""
     if path is None:
         return ()
-    found = _config_file(path).get_json("listen/endpoints")
-    if found == zenoh.Config().get_json("listen/endpoints"):
-        return ()
-    endpoints = json.loads(found)
-    if isinstance(endpoints, dict):
+    endpoints = _lookup(_config_file(path)[1], "listen/endpoints") or []
+    if isinstance(endpoints, Mapping):
         endpoints = endpoints.get("router", [])
     return tuple(str(endpoint) for endpoint in endpoints)
 
 
 def session_config(options: NetworkOptions, mode: Mode) -> zenoh.Config:
-    """The Zenoh configuration for a process of ``mode`` with these options."""
+    """The Zenoh configuration for a process of ``mode`` with these options: the embedded
+    defaults, overlaid by the --zenoh-config file, then the flags."""
+    config, settings = zenoh.Config(), dict[str, Any]()
     if options.config_file:
-        config = _config_file(options.config_file)
-        _insert(config, "mode", mode, "--zenoh-config")
-    else:
-        config = zenoh.Config()
-        _insert(config, "mode", mode, "mode")
-        _insert(config, "scouting/multicast/enabled", False, "scouting")
-        _insert(config, "scouting/gossip/enabled", False, "scouting")
-        _insert(config, "transport/link/tx/lease", LEASE_MS, "lease")
-        _insert(config, "transport/link/tx/keep_alive", 4, "keep_alive")
+        config, settings = _config_file(options.config_file)
+    _insert(config, "mode", mode, "mode")
+    for key, value in DEFAULTS.items():
+        if _lookup(settings, key) is None:
+            _insert(config, key, value, key)
     _insert(config, "timestamping/enabled", True, "timestamping")
     if connect := _connect_endpoints(options, mode):
         _insert(config, "connect/endpoints", list(connect), "--connect")
     if options.listen:
         _insert(config, "listen/endpoints", list(options.listen), "--listen")
+    elif mode == "client":  # a file's listen endpoints are its router's: a launcher passes
+        _insert(config, "listen/endpoints", [], "listen")  # its file on to its clients
+    if options.tls:
+        require_tls(options.connect, "--connect")
+        require_tls(options.listen, "--listen")
+        for key, value in tls_settings(options.tls, mode == "router").items():
+            _insert(config, key, value, "--secure")
+    _refuse_exposure(options, mode)
     return config
+
+
+def _refuse_exposure(options: NetworkOptions, mode: Mode) -> None:
+    """UserError for plain links off loopback without --insecure: whoever reaches the port
+    could command every robot."""
+    if options.tls or options.insecure:
+        return
+    for endpoint in options.listening if mode == "router" else options.listen:
+        if not is_loopback(endpoint) and not endpoint.startswith("tls/"):
+            raise UserError(
+                f"--listen {endpoint}: not a loopback address; secure the fleet with --secure "
+                "DIR (cohesive keys init), or give --insecure to let anyone who reaches it "
+                "command the robots"
+            )
 
 
 def _connect_endpoints(options: NetworkOptions, mode: Mode) -> tuple[str, ...]:
     """--connect, or the default endpoint for a client or peer without a config file."""
     if options.connect or mode == "router" or options.config_file:
         return options.connect
-    return (DEFAULT_ENDPOINT,)
+    return (options.default_endpoint,)
 
 
 def open_session(
@@ -114,7 +197,7 @@ def open_session(
     try:
         return zenoh.open(config)
     except zenoh.ZError as exc:
-        raise UserError(_open_problem(options, mode, str(exc))) from None
+        raise UserError(_open_problem(options, mode, str(exc), config)) from None
 
 
 _RUST_LOCATION = re.compile(r"\s+at \S+\.rs:\d+\.?")
@@ -143,9 +226,9 @@ def _zenoh_reason(error: Exception, located: bool = True) -> str:
     return " ".join(text.split()).rstrip(".")
 
 
-def _open_problem(options: NetworkOptions, mode: Mode, text: str) -> str:
+def _open_problem(options: NetworkOptions, mode: Mode, text: str, config: zenoh.Config) -> str:
     """The one-line message for a session that ``zenoh.open`` refused with ``text``: it names
-    the flag behind the endpoint that failed."""
+    the flag behind the endpoint that failed, and why a TLS router refused the link."""
     text = " ".join(_RUST_LOCATION.sub("", text).split())
     if listener := _LISTENER.search(text):
         endpoint, why, advice = listener["endpoint"], listener["why"], ""
@@ -159,11 +242,12 @@ def _open_problem(options: NetworkOptions, mode: Mode, text: str) -> str:
             return f"{where} {endpoint}: {why}{advice}"
         return f"--listen {endpoint}: {why}{advice}"
     if failed := _CONNECT.search(text):
+        endpoints = _ENDPOINT.findall(failed["endpoints"])
+        why = _tls_refusal(endpoints, config) or _NO_ROUTER
         if options.config_file and not options.connect:
-            endpoints = ", ".join(_ENDPOINT.findall(failed["endpoints"]))
-            return f"--zenoh-config {options.config_file}: connect {endpoints}: {_NO_ROUTER}"
+            return f"--zenoh-config {options.config_file}: connect {', '.join(endpoints)}: {why}"
         default = "" if options.connect else " (the default)"
-        return f"--connect {', '.join(_connect_endpoints(options, mode))}{default}: {_NO_ROUTER}"
+        return f"--connect {', '.join(_connect_endpoints(options, mode))}{default}: {why}"
     given = [
         f"{flag} {value}"
         for flag, value in (
@@ -176,6 +260,19 @@ def _open_problem(options: NetworkOptions, mode: Mode, text: str) -> str:
     return f"{'; '.join(given)}: cannot open a Zenoh session: {_zenoh_reason(Exception(text))}"
 
 
+def _tls_refusal(endpoints: list[str], config: zenoh.Config) -> str:
+    """Why the first TLS endpoint that refuses ``config``'s certificate does; empty if none."""
+    keys = ("root_ca_certificate", "connect_certificate", "connect_private_key")
+    settings = {
+        f"transport/link/tls/{key}": json.loads(config.get_json(f"transport/link/tls/{key}"))
+        for key in keys
+    }
+    for endpoint in endpoints:
+        if endpoint.startswith("tls/") and (why := refusal(endpoint, settings)):
+            return f"refused: {why}"
+    return ""
+
+
 def _insert(config: zenoh.Config, key: str, value: object, flag: str) -> None:
     try:
         config.insert_json5(key, json.dumps(value))
@@ -185,27 +282,31 @@ def _insert(config: zenoh.Config, key: str, value: object, flag: str) -> None:
         raise UserError(f"{flag} {shown}: not allowed for {key}: {reason}") from None
 
 
-def add_network_arguments(parser: argparse.ArgumentParser) -> None:
-    """--connect, --listen, --zenoh-config and --fleet, the same on every networked command."""
+def add_network_arguments(parser: argparse.ArgumentParser, identity: str) -> None:
+    """--connect, --listen, --zenoh-config, --fleet and the security flags, the same on every
+    networked command; ``identity`` is its default --identity, as the help shows it."""
     group = parser.add_argument_group("network")
     group.add_argument(
         "--connect",
         action="append",
         default=[],
         metavar="ENDPOINT",
-        help=f"Zenoh endpoint to connect to; repeatable (default: {DEFAULT_ENDPOINT}, none for "
-        "a command that hosts the router)",
+        help=f"Zenoh endpoint to connect to; repeatable (default: {DEFAULT_ENDPOINT}, or "
+        f"{DEFAULT_SECURE_ENDPOINT} with --secure; none for a command that hosts the router)",
     )
     _add_listen_and_config(group, f"none, {DEFAULT_ENDPOINT} for a command that hosts the router")
     group.add_argument(
         "--fleet", default=DEFAULT_FLEET, help=f"trial name in every key (default: {DEFAULT_FLEET})"
     )
+    _add_security(group, identity)
 
 
 def add_router_arguments(parser: argparse.ArgumentParser) -> None:
-    """--listen and --zenoh-config, what a router takes: it connects nowhere and serves every
-    fleet."""
-    _add_listen_and_config(parser.add_argument_group("network"), DEFAULT_ENDPOINT)
+    """--listen, --zenoh-config and the security flags, what a router takes: it connects
+    nowhere and serves every fleet."""
+    group = parser.add_argument_group("network")
+    _add_listen_and_config(group, DEFAULT_ENDPOINT)
+    _add_security(group, "router")
 
 
 def _add_listen_and_config(group: argparse._ArgumentGroup, listen_default: str) -> None:
@@ -219,20 +320,55 @@ def _add_listen_and_config(group: argparse._ArgumentGroup, listen_default: str) 
     group.add_argument(
         "--zenoh-config",
         metavar="FILE",
-        help="standard Zenoh JSON5 config (default: none, loopback without scouting)",
+        help="standard Zenoh JSON5 config, laid over the defaults (loopback, no scouting, "
+        "a 1 s lease): what it sets wins",
+    )
+
+
+def _add_security(group: argparse._ArgumentGroup, identity: str) -> None:
+    group.add_argument(
+        "--secure",
+        metavar="DIR",
+        default=os.environ.get(SECURE_ENV) or None,
+        help="mTLS with the fleet's key folder (cohesive keys init): every link encrypted, "
+        f"and the router lets each identity do its own part only (default: ${SECURE_ENV})",
+    )
+    group.add_argument(
+        "--identity",
+        metavar="NAME",
+        help=f"whose certificate in the --secure folder to present (default: {identity})",
+    )
+    group.add_argument(
+        "--insecure",
+        action="store_true",
+        help="allow listening off loopback without --secure: anyone who reaches the port can "
+        "then command the robots",
     )
 
 
 def router_options(args: argparse.Namespace) -> NetworkOptions:
     """The NetworkOptions of ``cohesive router``'s flags."""
-    return NetworkOptions(listen=tuple(args.listen), config_file=args.zenoh_config).for_router()
+    return dataclasses.replace(
+        _secured(args, "router"), listen=tuple(args.listen), config_file=args.zenoh_config
+    ).for_router()
 
 
-def network_options(args: argparse.Namespace) -> NetworkOptions:
-    """The NetworkOptions given on the command line."""
-    return NetworkOptions(
+def network_options(args: argparse.Namespace, identity: str) -> NetworkOptions:
+    """The NetworkOptions given on the command line; ``identity`` unless --identity says."""
+    return dataclasses.replace(
+        _secured(args, identity),
         connect=tuple(args.connect),
         listen=tuple(args.listen),
         config_file=args.zenoh_config,
         fleet=check_fleet(args.fleet),
     )
+
+
+def _secured(args: argparse.Namespace, identity: str) -> NetworkOptions:
+    """The security flags' options; UserError for a key folder without that identity."""
+    if args.secure is None:
+        if args.identity is not None:
+            raise UserError("--identity: needs --secure DIR, the fleet's key folder")
+        return NetworkOptions(insecure=args.insecure)
+    tls = identity_files(args.secure, args.identity or identity)
+    return NetworkOptions(tls=tls, secure=args.secure, insecure=args.insecure)

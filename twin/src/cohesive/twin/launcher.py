@@ -221,9 +221,9 @@ def hold_open(viewer: Child, url: str, announce: Callable[[str], None]) -> None:
             viewer.process.wait()
 
 
-def _command_argv(command: str, plan: Plan, endpoint: str, fleet: str) -> list[str]:
+def _command_argv(command: str, plan: Plan, network: list[str]) -> list[str]:
     argv = [sys.executable, "-m", "cohesive.cli", command, plan.scenario_path]
-    argv += ["--clock", plan.clock, "--law", plan.law, "--connect", endpoint, "--fleet", fleet]
+    argv += ["--clock", plan.clock, "--law", plan.law, *network]
     return [*argv, "--opening-goal", *rt_priority_argv(plan.rt_priority)]
 
 
@@ -247,10 +247,12 @@ class Launcher:
         self._mode: Literal["router", "client"] = "router" if router is None else "client"
         if router is None:
             self.options = options.for_router()
-            self.endpoint = self.options.listen[0]
+            self.endpoint = self.options.listening[0]
         else:
-            self.options = NetworkOptions(connect=(router,), fleet=options.fleet)
+            self.options = options.joining(router, "operator")
             self.endpoint = router
+        self._network = options.child_argv(self.endpoint)
+        """The network flags of every process the launcher starts."""
         self.progress = progress
         self.observed = Observed()
         self.children: list[Child] = []
@@ -428,7 +430,7 @@ class Launcher:
         if plan.emulate:
             ports.update(self._start_emulator(logs))
         for robot_id in plan.agents:
-            argv = [*_command_argv("agent", plan, self.endpoint, self.fleet), "--robot", robot_id]
+            argv = [*_command_argv("agent", plan, self._network), "--robot", robot_id]
             if robot_id in ports:
                 argv += ["--driver", "serial", "--port", ports[robot_id]]
                 argv += ["--coupling"] if plan.coupled(robot_id) else []
@@ -436,7 +438,7 @@ class Launcher:
         self.progress(f"starting {len(plan.agents)} agents")
         self._wait(self._agents_up, "the agents' liveliness tokens", STARTUP_TIMEOUT)
         twin_duration = plan.duration + (WARMUP + VERDICT_WAIT if realtime else 0.0)
-        twin_argv = _command_argv("twin", plan, self.endpoint, self.fleet)
+        twin_argv = _command_argv("twin", plan, self._network)
         twin_argv += ["--agents", ",".join(plan.agents) or "none", "--duration", str(twin_duration)]
         twin_argv += ["--hardware", ",".join(plan.hardware) or "none"]
         self.children.append(Child("twin", twin_argv, logs))
@@ -514,7 +516,7 @@ class Launcher:
         """Start ``cohesive record`` into ``path``; returns once it is subscribed."""
         argv = [sys.executable, "-m", "cohesive.cli", "record", "--out", path]
         argv += ["--scenario", self.plan.scenario_path]
-        argv += ["--connect", self.endpoint, "--fleet", self.fleet]
+        argv += self._network
         self.progress(f"starting the recorder ({path})")
         self._start_until("recorder", argv, logs, RECORDER_READY)
 
@@ -523,7 +525,7 @@ class Launcher:
         argv = [sys.executable, "-m", "cohesive.cli", "view"]
         argv += [] if port is None else ["--port", str(port)]
         argv += ["--scenario", self.plan.scenario_path]
-        argv += ["--connect", self.endpoint, "--fleet", self.fleet]
+        argv += self._network
         self.progress("starting the viewer")
         self._viewer, self._viewer_url = start_viewer(argv, logs, "--view")
         self.children.append(self._viewer)

@@ -58,7 +58,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     add_trial_arguments(parser)
     add_rt_priority_argument(parser)
-    add_network_arguments(parser)
+    add_network_arguments(parser, "the robot's id")
 
 
 def run(args: argparse.Namespace, out: TextIO) -> int:
@@ -94,7 +94,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         raise UserError("--driver serial runs in real time; --clock lockstep is for soft robots")
     lambdas = pinned_eigenvalues(scenario)
     law = check_law(scenario.law, lambdas, scenario.dt, file_origins(args.scenario), args.law)
-    options = network_options(args)
+    options = network_options(args, args.robot)
     lockstep = args.clock == "lockstep"
     apply_rt_priority(args.rt_priority)
     with open_session(options, "client") as session:

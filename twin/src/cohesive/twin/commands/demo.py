@@ -62,7 +62,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--out", metavar="DIR", help="recordings and figures (default: cohesive-demo-<time>)"
     )
     add_rt_priority_argument(parser)
-    add_network_arguments(parser)
+    add_network_arguments(parser, "router, the router it hosts")
 
 
 def run(args: argparse.Namespace, out: TextIO) -> int:
@@ -84,8 +84,8 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     if taken:
         raise UserError(f"--out: {', '.join(taken)} exists; choose another folder")
     folder.mkdir(parents=True, exist_ok=True)
-    options = network_options(args).for_router()
-    endpoint = options.listen[0]
+    options = network_options(args, "router").for_router()
+    endpoint = options.listening[0]
     tty = sys.stderr.isatty()
     progress, announce = status_line(tty), announcer(tty)
 
@@ -104,7 +104,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     with interrupt_on_sigterm(), tempfile.TemporaryDirectory(prefix="cohesive-demo-") as logs:
         argv = [sys.executable, "-m", "cohesive.cli", "view"]
         argv += [] if args.port is None else ["--port", str(args.port)]
-        argv += ["--scenario", path, "--connect", endpoint, "--fleet", options.fleet]
+        argv += ["--scenario", path, *options.child_argv(endpoint)]
         try:
             viewer, url = start_viewer(argv, Path(logs), "--port")
         except LaunchError as exc:

@@ -25,7 +25,7 @@ def send_and_report(args: argparse.Namespace, command: Command, out: TextIO) -> 
 
     if command.goal is not None and not all(math.isfinite(x) for x in command.goal):
         raise UserError("X Y Z: every coordinate must be a finite number [m]")
-    options = network_options(args)
+    options = network_options(args, "operator")
     with open_session(options, "client") as session:
         replies = operator.send(session, options.fleet, command)
     if not replies:

@@ -21,7 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cohesive goal``."""
     for axis in "XYZ":
         parser.add_argument(axis, type=float, help=f"goal displacement along {axis.lower()} [m]")
-    add_network_arguments(parser)
+    add_network_arguments(parser, "operator")
 
 
 def run(args: argparse.Namespace, out: TextIO) -> int:

@@ -36,7 +36,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     apply_rt_priority(args.rt_priority)  # Zenoh's threads, which carry the trial's traffic
     done = threading.Event()
     with open_session(options, "router"), stop_on_signals(done.set):
-        out.write(f"router listening on {', '.join(options.listen)}\n")
+        out.write(f"router listening on {', '.join(options.listening)}\n")
         out.flush()
         done.wait()
     print("router stopped", file=sys.stderr)

@@ -16,7 +16,7 @@ from cohesive.twin.commands.fleet_command import send_and_report
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cohesive stop``."""
-    add_network_arguments(parser)
+    add_network_arguments(parser, "operator")
 
 
 def run(args: argparse.Namespace, out: TextIO) -> int:

@@ -60,7 +60,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     add_json_argument(parser)
     add_rt_priority_argument(parser)
-    add_network_arguments(parser)
+    add_network_arguments(parser, "router, the router it hosts")
 
 
 @dataclass(frozen=True)
@@ -84,7 +84,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     from cohesive.protocols.session import network_options
 
     series = _series(args)
-    results = _run_all(series, network_options(args), status_line(sys.stderr.isatty()))
+    results = _run_all(series, network_options(args, "router"), status_line(sys.stderr.isatty()))
     if results is None:
         return 1
     summary = _summary(series, results)

@@ -55,7 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "(default: 10)",
     )
     add_rt_priority_argument(parser)
-    add_network_arguments(parser)
+    add_network_arguments(parser, "twin")
 
 
 def run(args: argparse.Namespace, out: TextIO) -> int:
@@ -76,7 +76,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     law = check_law(
         scenario.law, network.spectrum.modes(), scenario.dt, file_origins(args.scenario), args.law
     )
-    options = network_options(args)
+    options = network_options(args, "twin")
     duration = args.duration or scenario.trajectory.duration
     steps = max(1, round(duration / scenario.dt))
     apply_rt_priority(args.rt_priority)

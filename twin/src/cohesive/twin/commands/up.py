@@ -81,7 +81,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     _add_view_arguments(parser)
     _add_hardware_arguments(parser)
     add_rt_priority_argument(parser)
-    add_network_arguments(parser)
+    add_network_arguments(parser, "router, the router it hosts")
 
 
 def _add_view_arguments(parser: argparse.ArgumentParser) -> None:
@@ -132,7 +132,8 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
 
     tty = sys.stderr.isatty()
     plan = _plan(args)
-    launcher = Launcher(plan, network_options(args), status_line(tty), announce=announcer(tty))
+    options = network_options(args, "router")
+    launcher = Launcher(plan, options, status_line(tty), announce=announcer(tty))
     with interrupt_on_sigterm():
         try:
             code = _trial(launcher, args, out, tty)

@@ -55,7 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="homes, springs and leaders the scene shows (default: none, robots in a row)",
     )
-    add_network_arguments(parser)
+    add_network_arguments(parser, "observer")
 
 
 def run(args: argparse.Namespace, out: TextIO) -> int:
@@ -74,7 +74,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     if not 0 <= args.port <= 65535:
         raise UserError(f"--port: {args.port} is not a port; use 0–65535")
     layout = layout_of(load_scenario(args.scenario)) if args.scenario else None
-    options = network_options(args)
+    options = network_options(args, "observer")
     context = foxglove.Context()
     stop = threading.Event()
     with interrupt_on_sigterm():  # until the loop, SIGTERM unwinds like Ctrl-C

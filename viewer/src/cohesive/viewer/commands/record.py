@@ -47,7 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="instead of recording: rewrite the intact part of a cut-off recording, indexed "
         "(default: none, record)",
     )
-    add_network_arguments(parser)
+    add_network_arguments(parser, "observer")
 
 
 def run(args: argparse.Namespace, out: TextIO) -> int:
@@ -83,7 +83,7 @@ def _record(args: argparse.Namespace) -> int:
     from cohesive.viewer.recorder import Recorder
     from cohesive.viewer.recording import Recording
 
-    options = network_options(args)
+    options = network_options(args, "observer")
     info = _info(options.fleet, args.scenario)
     scenario = load_scenario(args.scenario) if args.scenario else None
     path = Path(args.out or f"{options.fleet}-{time.strftime('%Y%m%d-%H%M%S')}.mcap")

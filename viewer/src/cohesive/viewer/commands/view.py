@@ -68,7 +68,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="address of this machine to serve on; 0.0.0.0 for every interface "
         "(default: 127.0.0.1)",
     )
-    add_network_arguments(parser)
+    add_network_arguments(parser, "observer")
 
 
 def run(args: argparse.Namespace, out: TextIO) -> int:
@@ -137,7 +137,7 @@ def _source(args: argparse.Namespace, scenario: Scenario | None) -> Iterator[Sou
     from cohesive.viewer.live import LiveFeed, Watch, open_watching
     from cohesive.viewer.scene import layout_of, row_layout
 
-    options = network_options(args)
+    options = network_options(args, "observer")
     fleet = FleetState(layout_of(scenario) if scenario else row_layout(0))
     if options.connect or not options.config_file:
         where = ", ".join(options.connect or (DEFAULT_ENDPOINT,))
