@@ -118,7 +118,7 @@ def refusal(endpoint: str, settings: Mapping[str, object]) -> str:
         message = exc.verify_message or ""
         for known, reason in _VERIFY.items():
             if known in message:
-                return reason.format(host=host)
+                return reason.format(host=host) + ("" if ca else " (give --secure DIR)")
         return f"the router's certificate fails verification: {message}"
     except ssl.SSLError as exc:
         alert = exc.reason or ""
