@@ -28,6 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "goal": ("cohesive.twin.commands.goal", "send the leaders a new goal (operator)"),
     "stop": ("cohesive.twin.commands.stop", "stop every robot now (operator)"),
     "router": ("cohesive.twin.commands.router", "host a Zenoh router for a fleet"),
+    "keys": ("cohesive.twin.commands.keys", "make a fleet's certificates, keys and router ACL"),
     "emulate": ("cohesive.twin.commands.emulate", "emulate robots' hardware on serial ports"),
     "calibrate": ("cohesive.twin.commands.calibrate", "measure the stiffnesses (paper IV-A)"),
     "trials": ("cohesive.twin.commands.trials", "repeat emulated trials of both laws (mean ± std)"),
