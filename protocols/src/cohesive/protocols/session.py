@@ -28,10 +28,11 @@ from typing import Any, Literal
 import json5
 import zenoh
 
+from cohesive.protocols.credentials import Identity, load_fleet_keys
 from cohesive.protocols.endpoints import is_loopback
 from cohesive.protocols.errors import UserError
 from cohesive.protocols.keys import DEFAULT_FLEET, check_fleet
-from cohesive.protocols.tls import TlsFiles, identity_files, refusal, require_tls, tls_settings
+from cohesive.protocols.tls import refusal, require_tls, tls_settings
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_SECURE_ENDPOINT = "tls/127.0.0.1:7447"
@@ -52,7 +53,7 @@ class NetworkOptions:
     listen: tuple[str, ...] = ()
     config_file: str | None = None
     fleet: str = DEFAULT_FLEET
-    tls: TlsFiles | None = None
+    tls: Identity | None = None
     """mTLS as one identity of a fleet's key folder (--secure), or plain links."""
     secure: str | None = None
     """The key folder behind ``tls`` (passed on to the processes a launcher starts)."""
@@ -67,7 +68,7 @@ class NetworkOptions:
     def joining(self, endpoint: str, identity: str) -> NetworkOptions:
         """The options of a client of the router at ``endpoint``, as ``identity`` when the
         fleet is secured."""
-        tls = identity_files(self.secure, identity) if self.secure else None
+        tls = load_fleet_keys(self.secure).identity(identity) if self.secure else None
         return dataclasses.replace(self, connect=(endpoint,), listen=(), tls=tls)
 
     def child_argv(self, endpoint: str) -> list[str]:
@@ -296,7 +297,8 @@ def add_network_arguments(parser: argparse.ArgumentParser, identity: str) -> Non
     )
     _add_listen_and_config(group, f"none, {DEFAULT_ENDPOINT} for a command that hosts the router")
     group.add_argument(
-        "--fleet", default=DEFAULT_FLEET, help=f"trial name in every key (default: {DEFAULT_FLEET})"
+        "--fleet",
+        help=f"trial name in every key (default: the --secure folder's, else {DEFAULT_FLEET})",
     )
     _add_security(group, identity)
 
@@ -349,26 +351,33 @@ def _add_security(group: argparse._ArgumentGroup, identity: str) -> None:
 def router_options(args: argparse.Namespace) -> NetworkOptions:
     """The NetworkOptions of ``cohesive router``'s flags."""
     return dataclasses.replace(
-        _secured(args, "router"), listen=tuple(args.listen), config_file=args.zenoh_config
+        _secured(args, "router", None), listen=tuple(args.listen), config_file=args.zenoh_config
     ).for_router()
 
 
 def network_options(args: argparse.Namespace, identity: str) -> NetworkOptions:
     """The NetworkOptions given on the command line; ``identity`` unless --identity says."""
     return dataclasses.replace(
-        _secured(args, identity),
+        _secured(args, identity, args.fleet),
         connect=tuple(args.connect),
         listen=tuple(args.listen),
         config_file=args.zenoh_config,
-        fleet=check_fleet(args.fleet),
     )
 
 
-def _secured(args: argparse.Namespace, identity: str) -> NetworkOptions:
-    """The security flags' options; UserError for a key folder without that identity."""
+def _secured(args: argparse.Namespace, identity: str, fleet: str | None) -> NetworkOptions:
+    """The security flags' options and the fleet; UserError for a key folder without that
+    identity, or one made for another fleet."""
     if args.secure is None:
         if args.identity is not None:
             raise UserError("--identity: needs --secure DIR, the fleet's key folder")
-        return NetworkOptions(insecure=args.insecure)
-    tls = identity_files(args.secure, args.identity or identity)
-    return NetworkOptions(tls=tls, secure=args.secure, insecure=args.insecure)
+        return NetworkOptions(insecure=args.insecure, fleet=check_fleet(fleet or DEFAULT_FLEET))
+    if not os.path.isdir(args.secure):
+        raise UserError(f"--secure {args.secure}: no such folder; make one with cohesive keys init")
+    folder = load_fleet_keys(args.secure)
+    if fleet is not None and fleet != folder.fleet:
+        raise UserError(
+            f"--fleet {fleet}: the keys in {args.secure} are for fleet {folder.fleet!r}"
+        )
+    tls = folder.identity(args.identity or identity)
+    return NetworkOptions(tls=tls, secure=args.secure, insecure=args.insecure, fleet=folder.fleet)

@@ -13,9 +13,8 @@ from __future__ import annotations
 import socket
 import ssl
 from collections.abc import Mapping
-from dataclasses import dataclass
-from pathlib import Path
 
+from cohesive.protocols.credentials import Identity
 from cohesive.protocols.endpoints import address
 from cohesive.protocols.errors import UserError
 
@@ -23,37 +22,9 @@ PROBE_TIMEOUT = 3.0
 """Seconds a refusal's diagnosis waits for the router's TLS verdict."""
 
 
-@dataclass(frozen=True)
-class TlsFiles:
-    """One identity's PEM files: the fleet CA, its certificate and its private key."""
-
-    ca: Path
-    certificate: Path
-    key: Path
-
-
-def identity_files(folder: str, identity: str) -> TlsFiles:
-    """``identity``'s files in the key folder ``folder`` (ca.pem, IDENTITY.pem, IDENTITY.key);
-    UserError naming --secure when one is missing or the key is readable by others."""
-    root = Path(folder)
-    files = TlsFiles(root / "ca.pem", root / f"{identity}.pem", root / f"{identity}.key")
-    if not root.is_dir():
-        raise UserError(f"--secure {folder}: no such folder; make one with cohesive keys init")
-    for path in (files.ca, files.certificate, files.key):
-        if not path.is_file():
-            there = sorted(p.stem for p in root.glob("*.key") if p.stem != "ca")
-            raise UserError(
-                f"--secure {folder}: no {path.name} for identity {identity!r}; "
-                f"the identities there: {', '.join(there) or 'none'}"
-            )
-    if files.key.stat().st_mode & 0o077:
-        raise UserError(f"--secure {folder}: {files.key.name} is readable by others; chmod 600 it")
-    return files
-
-
-def tls_settings(files: TlsFiles, router: bool) -> dict[str, object]:
-    """The Zenoh config keys (key → JSON value) for mTLS with ``files``: a router serves TLS
-    only and demands a client certificate; a client presents its certificate."""
+def tls_settings(files: Identity, router: bool) -> dict[str, object]:
+    """The Zenoh config keys (key → JSON value) for mTLS as the identity ``files``: a router
+    serves TLS only and demands a client certificate; a client presents its certificate."""
     tls = "transport/link/tls/"
     settings: dict[str, object] = {
         f"{tls}root_ca_certificate": str(files.ca),

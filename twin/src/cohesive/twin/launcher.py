@@ -43,6 +43,7 @@ from cohesive.protocols.snapshots import snapshot_arrays
 from cohesive.twin import operator
 from cohesive.twin.metrics import TrialMetrics, observed_metrics
 from cohesive.twin.runtime import STOPPED_BY_OPERATOR
+from cohesive.twin.security.acl import router_settings
 
 M = TypeVar("M", bound=Message)
 
@@ -268,8 +269,9 @@ class Launcher:
     # --- network observation ------------------------------------------------------------
 
     def _open(self) -> zenoh.Session:
+        settings = router_settings(self.options) if self._mode == "router" else {}
         with rt_priority_for_new_threads(self.plan.rt_priority):  # the router's threads
-            session = open_session(self.options, self._mode)
+            session = open_session(self.options, self._mode, settings)
         self._session = session
         fleet = self.fleet
         self._entities = [

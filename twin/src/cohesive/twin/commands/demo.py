@@ -75,6 +75,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     from cohesive.protocols.session import network_options, open_session
     from cohesive.twin.launcher import LaunchError, Plan, hold_open, start_viewer
     from cohesive.twin.law_check import load_network
+    from cohesive.twin.security.acl import router_settings
 
     path = str(scenario_path(args.scenario))
     scenario, _ = load_network(path)
@@ -112,7 +113,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             return 1
         try:
             announce(f"viewer: {url}  (open it in a browser; it follows both trials)")
-            with open_session(options, "router"):
+            with open_session(options, "router", router_settings(options)):
                 code = _trials(plan_for, options, endpoint, progress, announce)
             code = code or _table(recordings, folder, out)
             out.flush()

@@ -26,6 +26,11 @@ def send_and_report(args: argparse.Namespace, command: Command, out: TextIO) -> 
     if command.goal is not None and not all(math.isfinite(x) for x in command.goal):
         raise UserError("X Y Z: every coordinate must be a finite number [m]")
     options = network_options(args, "operator")
+    if options.tls is not None and options.tls.role != "operator":
+        raise UserError(
+            f"--identity {options.tls.name}: only an operator may command the fleet, and the "
+            f"router refuses the {options.tls.role} role; use an operator's identity"
+        )
     with open_session(options, "client") as session:
         replies = operator.send(session, options.fleet, command)
     if not replies:

@@ -2,11 +2,14 @@
 
 Agents, the twin, recorders and viewers on other machines connect to it as clients. It listens
 on tcp/127.0.0.1:7447 unless --listen says otherwise; for a fleet network give the address of
-the interface the robots reach, and use --zenoh-config for TLS, credentials and access control.
+the interface the robots reach. With --secure DIR (cohesive keys init) it serves mTLS only and
+enforces the fleet's access control: each identity may do its own part and nothing else.
+Plain links off loopback need --insecure.
 
 examples:
   cohesive router
-  cohesive router --listen tcp/0.0.0.0:7447 --zenoh-config fleet-router.json5
+  cohesive router --secure fleet-keys --listen tls/192.168.1.10:7447
+  cohesive router --listen tcp/0.0.0.0:7447 --zenoh-config fleet-router.json5 --insecure
 """
 
 from __future__ import annotations
@@ -31,11 +34,12 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     from cohesive.agent.process import stop_on_signals
     from cohesive.agent.scheduling import apply_rt_priority
     from cohesive.protocols.session import open_session, router_options
+    from cohesive.twin.security.acl import router_settings
 
     options = router_options(args)
     apply_rt_priority(args.rt_priority)  # Zenoh's threads, which carry the trial's traffic
     done = threading.Event()
-    with open_session(options, "router"), stop_on_signals(done.set):
+    with open_session(options, "router", router_settings(options)), stop_on_signals(done.set):
         out.write(f"router listening on {', '.join(options.listening)}\n")
         out.flush()
         done.wait()

@@ -31,7 +31,8 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 from cohesive.protocols import keys
-from cohesive.protocols.credentials import FleetKeys, Role
+from cohesive.protocols.credentials import FleetKeys, Role, load_fleet_keys
+from cohesive.protocols.session import NetworkOptions
 
 Flow = Literal["ingress", "egress"]
 Message = Literal[
@@ -209,3 +210,11 @@ def fleet_acl(table: FleetKeys) -> dict[str, Any]:
         "subjects": subjects,
         "policies": policies,
     }
+
+
+def router_settings(options: NetworkOptions) -> dict[str, object]:
+    """Zenoh settings (key → value) of a router serving ``options``: the ACL of the fleet's
+    key table when the fleet is secured (--secure), none otherwise."""
+    if options.secure is None:
+        return {}
+    return {"access_control": fleet_acl(load_fleet_keys(options.secure))}
