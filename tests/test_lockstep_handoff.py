@@ -187,7 +187,7 @@ def _state(robot: str, step: int, vy: float) -> RobotState:
 def test_the_twin_receives_a_step_whole_once_its_last_state_arrives() -> None:
     session = open_session(NetworkOptions(listen=(free_endpoint(),)), "router")
     try:
-        with TwinNode(session, "f", [], MonotonicClock(), lockstep=True) as node:
+        with TwinNode(session, "f", [], MonotonicClock(), lockstep=True, dt=0.03) as node:
             node.await_step(3, ["r1", "r2"])
             for state in (
                 _state("r1", 2, 9.0),  # a late state of an earlier step

@@ -112,6 +112,11 @@ BROKEN = {
         "workspace",
         "lower[1] = 2 m is above upper[1] = 1 m (y axis); each lower bound must be at most",
     ),
+    "workspace without home": (
+        TEXT + "\n[workspace]\nlower = [-1.0, 0.1, -1.0]\nupper = [1.0, 1.0, 1.0]\n",
+        "workspace",
+        "[-1.0, 0.1, -1.0] … [1.0, 1.0, 1.0] m leaves out home, where every robot starts",
+    ),
     "trajectory step outside the workspace": (
         TEXT + "\n[workspace]\nlower = [-1.0, -1.0, -1.0]\nupper = [1.0, 0.4, 1.0]\n",
         "trajectory.step",

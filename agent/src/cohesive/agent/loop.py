@@ -6,7 +6,9 @@ Real time runs on the loop's thread and ticks on the injected clock with absolut
 loop skips to the next deadline. Lockstep updates when the twin's Tick arrives instead, on the
 transport's tick thread (a step then costs no hand-off to the loop's thread), while the loop's
 thread answers commands; a lock keeps the two apart. Either way commands (goal, start, stop,
-set-law) are validated and answered between updates, and health goes out once a second.
+set-law) are validated and answered between updates, a law target outside the workspace stops
+the robot for good (``cohesive.agent.envelope``), and health goes out once a second and at once
+when the fault changes.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import numpy.typing as npt
 from cohesive.agent.clock import Clock, FakeClock
 from cohesive.agent.controller import Controller, SourceFilter
 from cohesive.agent.drivers import Driver, HeldForce, Reading
+from cohesive.agent.envelope import envelope_faults
 from cohesive.agent.motion import Motion
 from cohesive.agent.transport import Inbound, Transport
 from cohesive.agent.validation import (
@@ -108,6 +111,9 @@ class AgentLoop:
         self.stopped = False
         """Whether a stop command ended the trial; later goals and starts are refused."""
         self.fault = ""
+        self.halted = ""
+        """Why the robot stopped itself for the rest of the trial (its law's target would have
+        left the workspace, ``cohesive.agent.envelope``), or ""."""
         self.steps = 0
         self.dropped: Counter[str] = Counter() if dropped is None else dropped
         """Malformed messages dropped, per key kind; shared with the driver's sensing."""
@@ -123,6 +129,8 @@ class AgentLoop:
         self._overruns = 0
         self._last_start: float | None = None
         self._last_health = clock.now()
+        self._reported_fault = ""
+        """The fault the last health report carried: a new one is reported at once."""
         self._lock = threading.Lock()
         """Lockstep: held by the tick thread during an update and by the loop's thread while
         it answers commands or reports health."""
@@ -233,7 +241,7 @@ class AgentLoop:
             self.fault = ""
             if self._fault_updates > PAUSE_UPDATES:
                 self.controller.reset()
-        if not self.running:
+        if not self.running or self.halted:
             self._hold()
             self._publish(step, reading, force, origin)
             return
@@ -241,13 +249,19 @@ class AgentLoop:
         velocity = self.controller.update(reading.position, force, source)
         if self.source is not None:
             self.source.advance()
+        target = reading.position + velocity * self.scenario.dt
+        faults = envelope_faults([self.robot_id], self.scenario.workspace, target[np.newaxis])
+        if faults:
+            self.halted = faults[self.robot_id]
+            self._hold()
+            self._publish(step, reading, force, origin)
+            return
         duration = self.scenario.dt
         if deadline is not None:
             now = self.clock.now()
             rest = self._command_end - reading.time
             origin = Motion(reading.position, self._velocity, reading.time, rest).at(now)
             duration = max(deadline - now, MIN_REMAINING * self.scenario.dt)
-            target = reading.position + velocity * self.scenario.dt
             velocity = (target - origin) / duration
         self._velocity = self.driver.command(velocity, duration)
         self._hold_after = duration
@@ -274,17 +288,20 @@ class AgentLoop:
                 hold_after=self._hold_after,
                 source=source,
                 law=self.controller.law.kind,
-                running=self.running and not self.fault,
-                fault=self.fault,
+                running=self.running and not self.fault and not self.halted,
+                fault=self.fault or self.halted,
             )
         )
         self.steps += 1
 
     def _maybe_health(self) -> None:
+        """Report health once a second, and at once when the fault changes."""
         now = self.clock.now()
-        if now - self._last_health < HEALTH_PERIOD:
+        fault = self.fault or self.halted
+        if now - self._last_health < HEALTH_PERIOD and fault == self._reported_fault:
             return
         self._last_health = now
+        self._reported_fault = fault
         self.transport.publish_health(
             Health(
                 robot=self.robot_id,
@@ -295,7 +312,7 @@ class AgentLoop:
                 overruns=self._overruns,
                 sensing_age_p99_ms=1e3 * _percentile(self._ages, 99),
                 dropped=dict(self.dropped),
-                fault=self.fault,
+                fault=fault,
             )
         )
         self._jitter.clear()
@@ -370,6 +387,7 @@ class AgentLoop:
                 held.value = np.array(force, dtype=np.float64)
                 clock.set(tick.step * self.scenario.dt)
                 self._update(tick.step, self.driver.read(), None)
+                self._maybe_health()
             except Exception as exc:  # ends the loop as it would on the loop's own thread
                 self._tick_error = exc
                 self._ticking = False

@@ -89,6 +89,14 @@ def twin_sense(fleet: str, robot_id: str) -> str:
     return f"{ROOT}/{fleet}/twin/sense/{robot_id}"
 
 
+def sensed_robot_of(key: str) -> str | None:
+    """The robot id in a ``cohesive/<fleet>/twin/sense/<id>`` key, else None."""
+    parts = key.split("/")
+    if len(parts) == 5 and parts[0] == ROOT and parts[2:4] == ["twin", "sense"]:
+        return parts[4]
+    return None
+
+
 def whole_fleet(fleet: str) -> str:
     """``cohesive/<fleet>/**``: every key of one fleet."""
     return f"{ROOT}/{fleet}/**"

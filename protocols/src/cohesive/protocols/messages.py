@@ -167,6 +167,9 @@ class TwinStatus(Message, frozen=True, kw_only=True):
     steps: int
     reason: str = ""
     dropped: dict[str, int] = msgspec.field(default_factory=dict)
+    faults: dict[str, str] = msgspec.field(default_factory=dict)
+    """Robot id → why that robot the twin simulates stopped itself for the rest of the trial
+    (its target would have left the workspace); agents report theirs in their own state."""
 
 
 class MessageError(ValueError):

@@ -2,11 +2,12 @@
 
 Units are SI throughout: positions in m, stiffnesses in N/m, gains in 1/s and m/N, times in s.
 ``load_scenario`` is the only way in: it rejects unknown keys, non-finite numbers, malformed
-graphs, robots that no leader reaches, an empty workspace, a trajectory that leaves the workspace
-or needs the virtual source faster than the robots' speed limit, and a watchdog shorter than δt,
-each with a one-line ``ScenarioError`` naming the file, the field and what is allowed. Gains are
-checked against the stability bounds by the twin, which owns the eigenvalues. Every struct is
-frozen and forbids unknown fields, so a typo never passes silently.
+graphs, robots that no leader reaches, an empty workspace or one without home, a trajectory that
+leaves the workspace or needs the virtual source faster than the robots' speed limit, and a
+watchdog shorter than δt, each with a one-line ``ScenarioError`` naming the file, the field and
+what is allowed. Gains are checked against the stability bounds by the twin, which owns the
+eigenvalues. Every struct is frozen and forbids unknown fields, so a typo never passes
+silently.
 """
 
 from __future__ import annotations
@@ -82,8 +83,9 @@ class Trajectory(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_onl
 
 
 class Workspace(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
-    """Where a goal may put the virtual source; agents refuse goals outside it. Bounds are
-    displacements from home, as goals are, so a robot's home plays no part."""
+    """Where a goal may put the virtual source, and where every robot must stay: agents refuse
+    goals outside it, and a robot whose law's target leaves it stops (its position envelope).
+    Bounds are displacements from home, as goals are, so a robot's home plays no part."""
 
     lower: Vector3 = (-10.0, -10.0, -10.0)
     """Smallest displacement per axis [m; world frame]."""
@@ -168,6 +170,13 @@ def _check_motion(scenario: Scenario, source: str) -> None:
                 f"lower[{axis}] = {lower:g} m is above upper[{axis}] = {upper:g} m "
                 f"({_AXES[axis]} axis); each lower bound must be at most its upper bound",
             )
+    if not workspace.contains((0.0, 0.0, 0.0)):
+        raise ScenarioError(
+            source,
+            "workspace",
+            f"{list(workspace.lower)} … {list(workspace.upper)} m leaves out home, where every "
+            "robot starts (bounds are displacements from home); give lower ≤ 0 ≤ upper per axis",
+        )
     trajectory = scenario.trajectory
     if not workspace.contains(trajectory.step):
         raise ScenarioError(

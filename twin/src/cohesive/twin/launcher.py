@@ -589,6 +589,18 @@ class Launcher:
                 counts[robot_id] = dict(health.dropped)
         return counts
 
+    def faults(self) -> dict[str, str]:
+        """Robot id → the fault it last reported, for robots in a fault (an agent's in its
+        health, a virtual robot's in the twin's status: one stopped by its position envelope
+        stays so), in scenario order."""
+        with self.observed.lock:
+            faults = {
+                rid: health.fault for rid, health in self.observed.health.items() if health.fault
+            }
+            if self.observed.status is not None:
+                faults.update(self.observed.status.faults)
+        return {rid: faults[rid] for rid in self.plan.scenario.robot_ids if rid in faults}
+
     def close(self) -> None:
         """Stop the robots, end every child but a viewer left open (``Viewing``) and close the
         router (every exit path)."""

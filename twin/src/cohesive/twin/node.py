@@ -4,12 +4,13 @@ command queryables for itself and for the robots it simulates, and the sense que
 Callbacks only record (presence, the latest state per robot, a lockstep step's states) or
 enqueue, except the sense queryable, which answers in place. The state callback hands a lockstep
 step over whole, once its last state arrives, so the loop wakes once per step. Malformed
-payloads are counted per key kind.
+payloads are counted per key kind, and so are well-formed ones that lie: a state on another
+robot's key ("state"), or one whose send time would pull the robot's clock offset down by
+more than its bound ("state_clock", ``cohesive.twin.clock_offset``).
 """
 
 from __future__ import annotations
 
-import math
 import queue
 import threading
 from collections import Counter
@@ -33,6 +34,7 @@ from cohesive.protocols.messages import (
     encode,
 )
 from cohesive.protocols.sequence import SNAPSHOT_CACHE_SAMPLES, declare_sequenced_publisher
+from cohesive.twin.clock_offset import OffsetEstimate, offset_bound
 
 Array = npt.NDArray[np.float64]
 LIVELINESS_QUEUE = 100_000
@@ -53,17 +55,27 @@ class TwinNode:
     """Zenoh entities of a twin. ``close`` (or ``with``) on every exit path."""
 
     def __init__(
-        self, session: zenoh.Session, fleet: str, virtual: list[str], clock: Any, lockstep: bool
+        self,
+        session: zenoh.Session,
+        fleet: str,
+        virtual: list[str],
+        clock: Any,
+        lockstep: bool,
+        dt: float,
     ) -> None:
+        """``dt``: the update period δt [s], which sets the bound of the clock offsets'
+        estimates (``cohesive.twin.clock_offset``)."""
         self._session = session
         self._clock = clock
+        self._offset_bound = offset_bound(dt)
         self.fleet = fleet
         self.lock = threading.Lock()
         self.alive: set[str] = set()
         self.lost: list[str] = []
         """Robots whose token went away, in order."""
         self.latest: dict[str, Received] = {}
-        self._offsets: dict[str, float] = {}
+        self._offsets: dict[str, OffsetEstimate] = {}
+        """Real time: each robot's clock offset."""
         self.step_states: queue.SimpleQueue[dict[str, RobotState]] = queue.SimpleQueue()
         """Lockstep: each awaited step's states (robot id → state), once all have arrived; real
         time reads only ``latest``."""
@@ -125,12 +137,20 @@ class TwinNode:
             return
         now = self._clock.now()
         with self.lock:
-            # The smallest (receipt − send) seen is the clock offset plus the fastest delivery;
-            # a late delivery then does not shift the robot's motion in the twin's model.
-            offset = min(self._offsets.get(state.robot, math.inf), now - state.command_time)
-            self._offsets[state.robot] = offset
-            received = Received(state, now, state.command_time + offset)
-            self.latest[state.robot] = received
+            if self._lockstep:  # the agents' clock is the step clock: no offset to follow
+                commanded = now
+            else:
+                # Mapped with the clock offset plus the fastest delivery, a late delivery does
+                # not shift the robot's motion in the twin's model.
+                estimate = self._offsets.get(state.robot)
+                if estimate is None:
+                    estimate = self._offsets[state.robot] = OffsetEstimate(self._offset_bound)
+                offset = estimate.update(now, state.command_time)
+                if offset is None:
+                    self.dropped["state_clock"] += 1
+                    return
+                commanded = state.command_time + offset
+            self.latest[state.robot] = Received(state, now, commanded)
             step = self._gather(state) if self._lockstep else None
         if step is not None:
             self.step_states.put(step)

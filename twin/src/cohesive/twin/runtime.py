@@ -26,6 +26,7 @@ from cohesive.agent.validation import (
     opening_problem,
     stopped_problem,
 )
+from cohesive.protocols import keys
 from cohesive.protocols.messages import (
     Command,
     CommandReply,
@@ -107,6 +108,8 @@ class Twin:
         self._slot[self.virtual.indices] = np.arange(len(self.virtual.indices))
         self._phase: Phase = "ready"
         self._last_status = -math.inf
+        self._faults = 0
+        """How many virtual robots' faults the last status carried."""
 
     def status(self, phase: Phase, reason: str = "") -> None:
         """Publish the twin's phase (and remember it for the periodic reports)."""
@@ -122,8 +125,15 @@ class Twin:
                 steps=self.steps,
                 reason=reason,
                 dropped=dropped,
+                faults=dict(self.virtual.faults),
             )
         )
+        self._faults = len(self.virtual.faults)
+
+    def _report_faults(self) -> None:
+        """Publish the status at once when a virtual robot has stopped itself."""
+        if len(self.virtual.faults) != self._faults:
+            self.status(self._phase)
 
     # --- presence and commands ---------------------------------------------------------
 
@@ -272,6 +282,7 @@ class Twin:
             self.handle_commands()
             moved = positions.copy()
             velocity = self.virtual.velocities(positions, forces, self.source.value)
+            self._report_faults()
             moved[self.virtual.indices] = positions[self.virtual.indices] + velocity * dt
             self._collect(m, moved, timeout)
             if self.robots_running:
@@ -316,6 +327,7 @@ class Twin:
             positions = self.positions_at(now)
             forces = self.network.forces(positions)
             velocity = self.virtual.velocities(positions, forces, self.source.value)
+            self._report_faults()
             with self.node.lock:
                 self.motion = Motion(positions[self.virtual.indices], velocity, now, dt)
             self._publish(index, now - start, positions, forces)
@@ -329,6 +341,10 @@ class Twin:
             request = decode(payload, SenseRequest)
         except MessageError as exc:
             self.node.refuse(query, "sense", str(exc))
+            return
+        keyed = keys.sensed_robot_of(str(query.key_expr))
+        if request.robot != keyed:
+            self.node.refuse(query, "sense", f"a request for {request.robot} on {keyed}'s key")
             return
         k = self.agent_index.get(request.robot)
         coupling = request.kind == "coupling"

@@ -94,7 +94,8 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         virtual = [rid for rid in scenario.robot_ids if rid not in agents]
         hardware = robot_ids(args.hardware, agents, "--hardware") if agents else []
         clock = MonotonicClock()
-        with TwinNode(session, options.fleet, virtual, clock, args.clock == "lockstep") as node:
+        lockstep = args.clock == "lockstep"
+        with TwinNode(session, options.fleet, virtual, clock, lockstep, scenario.dt) as node:
             twin = Twin(scenario, network, law, agents, node, clock, steps, hardware)
             twin.opened = not args.opening_goal
             node.serve_sensing(twin.answer_sensing)
@@ -107,7 +108,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
                     _say(f"ready ({len(virtual)} virtual): waiting for a start command")
                     twin.wait_for_start()
                     twin.status("running")
-                    if args.clock == "lockstep":
+                    if lockstep:
                         twin.run_lockstep(args.timeout)
                     else:
                         twin.run_realtime()

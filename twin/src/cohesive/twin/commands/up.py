@@ -281,6 +281,7 @@ def _summary(
         "loop_jitter_p99_ms": observed.jitter_p99_ms,
         "sensing_age_p99_ms": observed.sensing_age_p99_ms,
         "dropped": launcher.dropped(),
+        "faults": launcher.faults(),
     }
 
 
@@ -302,4 +303,5 @@ def _text(plan: Plan, scenario: Scenario, metrics: TrialMetrics, summary: dict[s
         + ("not settled" if settled is None else f"{settled:.2f} s")
         + f"\n  max speed              {metrics.max_speed:.5f} m/s\n"
         + timing
+        + "".join(f"  fault                  {fault}\n" for fault in summary["faults"].values())
     )

@@ -1,0 +1,71 @@
+"""The twin's estimate of a robot's clock offset, against the true offset and deliveries of
+simulated states: it is the true offset plus the fastest delivery of the last window, a state
+sent "in the future" is refused and leaves it as it was, and one that came first is forgotten
+within the window."""
+
+from __future__ import annotations
+
+from cohesive.twin.clock_offset import OFFSET_WINDOW, OffsetEstimate, offset_bound
+
+DT = 0.03
+"""The update period [s]; robots send a state every period."""
+OFFSET = 1234.5
+"""The twin's clock minus the robot's [s]."""
+FASTEST = 0.0002
+"""The fastest delivery [s]."""
+
+
+def _delivery(k: int) -> float:
+    """An honest delivery time [s]: jitter of up to 2 ms, and an outlier of 70 ms now and then."""
+    return FASTEST + 0.0005 * (k % 5) + (0.07 if k % 17 == 3 else 0.0)
+
+
+def _feed(estimate: OffsetEstimate, sends: range, forged: dict[int, float]) -> list[float | None]:
+    """Feed states sent at k·δt on the robot's clock; ``forged`` replaces some send times."""
+    out = []
+    for k in sends:
+        sent = k * DT
+        receipt = sent + OFFSET + _delivery(k)
+        out.append(estimate.update(receipt, forged.get(k, sent)))
+    return out
+
+
+def test_honest_states_give_the_offset_plus_the_fastest_delivery() -> None:
+    estimates = _feed(OffsetEstimate(offset_bound(DT)), range(200), {})
+    assert None not in estimates
+    window = round(OFFSET_WINDOW / DT)  # states a window holds
+    for e in estimates[window:]:
+        assert e is not None
+        assert abs(e - (OFFSET + FASTEST)) < 1e-9
+
+
+def test_a_state_sent_in_the_future_is_refused_and_moves_nothing() -> None:
+    bound = offset_bound(DT)
+    honest = _feed(OffsetEstimate(bound), range(200), {})
+    forged = _feed(OffsetEstimate(bound), range(200), {100: 100 * DT + 10.0})  # 10 s ahead
+    assert forged[100] is None
+    assert forged[:100] == honest[:100]
+    assert forged[101:] == honest[101:]
+
+
+def test_a_future_state_that_comes_first_is_forgotten_within_the_window() -> None:
+    window = round(OFFSET_WINDOW / DT)
+    estimates = _feed(OffsetEstimate(offset_bound(DT)), range(200), {0: 10.0})
+    assert estimates[0] is not None  # nothing to refuse it by
+    assert estimates[0] < OFFSET - 9.0
+    for e in estimates[window + 1 :]:
+        assert e is not None
+        assert abs(e - (OFFSET + FASTEST)) < 1e-9
+
+
+def test_a_first_delivery_slower_than_the_bound_refuses_others_for_one_window_only() -> None:
+    bound = offset_bound(DT)
+    estimate = OffsetEstimate(bound)
+    assert estimate.update(OFFSET + 2 * bound, 0.0) is not None  # delivered 2 bounds late
+    sends = range(1, 200)
+    results = [estimate.update(k * DT + OFFSET + FASTEST, k * DT) for k in sends]
+    # The slow state's receipt, OFFSET + 2 bound, is out of the window once k δt + FASTEST
+    # passes OFFSET_WINDOW + 2 bound.
+    expired = [k * DT + FASTEST - 2 * bound > OFFSET_WINDOW for k in sends]
+    assert [r is None for r in results] == [not e for e in expired]
+    assert all(abs(r - (OFFSET + FASTEST)) < 1e-9 for r in results if r is not None)
