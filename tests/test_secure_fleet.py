@@ -12,7 +12,7 @@ import datetime as dt
 import json
 import subprocess
 import sys
-from collections.abc import Iterator
+import time
 from pathlib import Path
 from typing import Any
 
@@ -20,15 +20,19 @@ import pytest
 import zenoh
 
 from cohesive.protocols import keys
-from cohesive.protocols.credentials import load_fleet_keys
-from cohesive.protocols.messages import Command, SenseRequest, encode
+from cohesive.protocols.credentials import FleetKeys, load_fleet_keys
+from cohesive.protocols.messages import Command, RobotState, SenseRequest, encode
 from cohesive.twin.security.folder import add_identity
 from tests.conftest import PAPER
+from tests.runtime import RT_FLAGS, unstalled
 from tests.security import client_config, tls_endpoint
 
 pytestmark = pytest.mark.slow
 
 METRICS = ("max_deformation_m", "max_force_n", "settling_time_s", "max_speed_m_s", "steps")
+REALTIME_TOLERANCE = 0.05
+"""A secured real-time trial's D̄ against the simulator's, relative (the issue's bound; the
+unsecured paper trial measures +1 to +4 % on a quiet machine, tests/test_runtime_realtime.py)."""
 
 
 def _run(*argv: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
@@ -79,25 +83,20 @@ def test_a_secured_lockstep_trial_equals_the_simulator_and_is_recorded(
     assert recorded["max_deformation_m"] == pytest.approx(simulated["max_deformation_m"], 1e-9)
 
 
-@pytest.fixture
-def secured_trial(fleet_keys: Path) -> Iterator[str]:
-    """A long real-time trial under ``cohesive up --secure``, running; yields its endpoint."""
-    endpoint = tls_endpoint()
-    up = subprocess.Popen(
-        [sys.executable, "-m", "cohesive.cli", "up", str(PAPER), "--secure", str(fleet_keys),
-         "--duration", "600", "--listen", endpoint],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    try:
-        for _ in range(30):  # bounded: until the robots take an operator's goal
-            goal = _run("goal", "0", "0.2", "0", "--secure", str(fleet_keys), "--connect", endpoint)
-            if goal.returncode == 0:
-                break
-        assert goal.returncode == 0, goal.stdout + goal.stderr
-        yield endpoint
-    finally:
-        up.terminate()
-        up.communicate(timeout=60)
+def test_a_secured_realtime_trial_tracks_the_simulator(fleet_keys: Path) -> None:
+    simulated = _simulated(5.0)["max_deformation_m"]
+
+    def trial() -> dict[str, Any]:
+        done = _run(
+            "up", str(PAPER), "--secure", str(fleet_keys), "--clock", "realtime", "--duration",
+            "5", "--json", *RT_FLAGS, "--listen", tls_endpoint(),
+        )  # fmt: skip
+        assert done.returncode == 0, done.stderr
+        result: dict[str, Any] = json.loads(done.stdout)
+        return result
+
+    result = unstalled(trial, lambda result: float(result["loop_jitter_p99_ms"]))
+    assert result["max_deformation_m"] == pytest.approx(simulated, rel=REALTIME_TOLERANCE)
 
 
 @pytest.mark.parametrize(
@@ -139,58 +138,101 @@ def test_a_refused_client_is_told_why_in_one_line(
     assert lines[0].startswith(f"cohesive stop: error: --connect {endpoint}: refused: {reason}")
 
 
-def test_an_observer_cannot_command_or_disturb_a_running_trial(
-    fleet_keys: Path, secured_trial: str
-) -> None:
-    endpoint = secured_trial
-    refused = _run("stop", "--secure", str(fleet_keys), "--identity", "observer",
-                   "--connect", endpoint)  # fmt: skip
+def test_an_observer_cannot_command_the_fleet(fleet_keys: Path) -> None:
+    refused = _run("stop", "--secure", str(fleet_keys), "--identity", "observer")
     assert refused.returncode == 2
     assert refused.stderr.strip().splitlines() == [
         "cohesive stop: error: --identity observer: only an operator may command the fleet, "
         "and the router refuses the observer role; use an operator's identity"
     ]
-    table = load_fleet_keys(fleet_keys)
+
+
+def _when_listening(table: FleetKeys, name: str, endpoint: str) -> zenoh.Session:
+    """A session as ``name`` once the router at ``endpoint`` listens (bounded: 60 s)."""
+    deadline = time.monotonic() + 60.0
+    while True:
+        try:
+            return zenoh.open(client_config(table, name, endpoint))
+        except zenoh.ZError:
+            assert time.monotonic() < deadline, f"no router at {endpoint}"
+            time.sleep(0.1)
+
+
+def _attack(table: FleetKeys, endpoint: str, until: subprocess.Popen[str]) -> int:
+    """As the observer and as r2, send everything the ACL denies them, over and over while
+    ``until`` runs (bounded); returns the rounds sent."""
     fleet = table.fleet
     stop = encode(Command(kind="stop"))
-    # The operator listens: a session's own puts reach its own subscribers unfiltered.
+    forged = encode(
+        RobotState(robot="r1", step=1, time=0.0, position=(0.0, 0.3, 0.0), origin=(0.0, 0.3, 0.0),
+                   force=(0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0), command_time=0.0,
+                   hold_after=0.0, law="dsr", running=True)
+    )  # fmt: skip
     with (
         zenoh.open(client_config(table, "observer", endpoint)) as observer,
-        zenoh.open(client_config(table, "operator", endpoint)) as operator,
+        zenoh.open(client_config(table, "r2", endpoint)) as r2,
     ):
-        watched = operator.declare_subscriber(
-            keys.twin(fleet, "status"), zenoh.handlers.FifoChannel(1000)
-        )
-        states = operator.declare_subscriber(
-            keys.robot_state(fleet, "r1"), zenoh.handlers.FifoChannel(10_000)
-        )
-        served = observer.declare_queryable(keys.twin_sense(fleet, "r2"), lambda q: q.drop())
-        token = observer.liveliness().declare_token(keys.robot_alive(fleet, "r1"))
-        for robot in table.robots:
-            for kind in ("state", "health"):
-                observer.put(keys.robot(fleet, robot, kind), b"forged")
-            replies = observer.get(keys.robot_command(fleet, robot), payload=stop, timeout=1.0)
-            assert [r for r in replies if r.ok is not None] == []
-            request = SenseRequest(robot=robot, position=(0.0, 0.0, 0.0))
-            answers = observer.get(keys.twin_sense(fleet, robot), payload=encode(request),
-                                   timeout=1.0)  # fmt: skip
-            assert [r for r in answers if r.ok is not None] == []
-        for kind in ("tick", "snapshot", "status"):
-            observer.put(keys.twin(fleet, kind), b"forged")
-        replies = observer.get(keys.twin(fleet, "command"), payload=stop, timeout=1.0)
-        assert [r for r in replies if r.ok is not None] == []
-        token.undeclare()
-        served.undeclare()
-        still = _run("goal", "0", "0.1", "0", "--secure", str(fleet_keys), "--connect", endpoint)
-        assert still.returncode == 0, still.stdout + still.stderr  # every robot still answers
-        heard = []
-        while (sample := states.try_recv()) is not None:
-            heard.append(sample.payload.to_bytes())
-        assert heard, "the observer read no state of r1"
-        assert b"forged" not in heard
-        phases = []
-        while (sample := watched.try_recv()) is not None:
-            phases.append(sample.payload.to_bytes())
-        assert all(b"stopped" not in phase and b"failed" not in phase for phase in phases)
-        watched.undeclare()
-        states.undeclare()
+        held = [
+            observer.declare_queryable(keys.twin_sense(fleet, "r2"), lambda q: q.drop()),
+            observer.liveliness().declare_token(keys.robot_alive(fleet, "r1")),
+            r2.liveliness().declare_token(keys.robot_alive(fleet, "r1")),
+        ]
+        rounds = 0
+        while until.poll() is None and rounds < 200:
+            rounds += 1
+            for robot in table.robots:
+                observer.put(keys.robot_state(fleet, robot), forged)
+                observer.put(keys.robot_health(fleet, robot), b"forged")
+                observer.get(keys.robot_command(fleet, robot), payload=stop, timeout=0.2)
+                request = encode(SenseRequest(robot=robot, position=(0.0, 0.0, 0.0)))
+                observer.get(keys.twin_sense(fleet, robot), payload=request, timeout=0.2)
+            for kind in ("tick", "snapshot", "status"):
+                observer.put(keys.twin(fleet, kind), b"forged")
+            observer.get(keys.twin(fleet, "command"), payload=stop, timeout=0.2)
+            r2.put(keys.robot_state(fleet, "r1"), forged)
+        for entity in held:
+            entity.undeclare()
+    return rounds
+
+
+def test_nothing_an_observer_or_another_robot_sends_changes_a_secured_trial(
+    fleet_keys: Path, tmp_path: Path
+) -> None:
+    """A lockstep trial equals the simulator, so any forged state, tick, command, sense answer
+    or token that got through would show in its numbers, or in its dropped counts."""
+    duration, recording, endpoint = 60.0, tmp_path / "attacked.mcap", tls_endpoint()
+    simulated = _simulated(duration)
+    up = subprocess.Popen(
+        [sys.executable, "-m", "cohesive.cli", "up", str(PAPER), "--secure", str(fleet_keys),
+         "--clock", "lockstep", "--duration", f"{duration:g}", "--json", "--listen", endpoint,
+         "--record", str(recording)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    table = load_fleet_keys(fleet_keys)
+    try:
+        with _when_listening(table, "operator", endpoint) as operator:
+            statuses = operator.declare_subscriber(
+                keys.twin(table.fleet, "status"), zenoh.handlers.FifoChannel(100)
+            )
+            for _ in range(600):  # until the trial runs, bounded (60 s)
+                sample = statuses.recv() if up.poll() is None else None
+                if sample is None or b"running" in sample.payload.to_bytes():
+                    break
+            statuses.undeclare()
+        rounds = _attack(table, endpoint, up)
+        out, err = up.communicate(timeout=120)
+    finally:
+        if up.poll() is None:
+            up.kill()
+            up.communicate()
+    assert up.returncode == 0, err
+    assert rounds >= 2, "the trial ended before the attack began"
+    trial = json.loads(out)
+    for metric in METRICS:
+        expected = simulated[metric]
+        assert trial[metric] == (expected and pytest.approx(expected, rel=1e-9)), metric
+    assert trial["dropped"] == {"launcher": 0, "twin": {}, **{r: {} for r in table.robots}}
+    report = _run("report", str(recording), "--json")
+    assert report.returncode == 0, report.stderr
+    recorded = json.loads(report.stdout)
+    assert recorded["max_deformation_m"] == pytest.approx(simulated["max_deformation_m"], 1e-9)
