@@ -90,7 +90,8 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     apply_rt_priority(args.rt_priority)  # the probing loop, the drivers and the emulator
     settling = args.settling_time or _dsr_settling_time(scenario, network)
     estimated = stiffnesses(order, _measure(args, scenario, order, rig, ports, out))
-    calibrated, gains = _calibrated(scenario, estimated, settling)
+    kept_from = None if args.settling_time else args.scenario
+    calibrated, gains = _calibrated(scenario, estimated, settling, kept_from)
     _write(calibrated, args.out, args.scenario, settling)
     rows = _rows(scenario, estimated, rig, args.emulate)
     summary = {
@@ -234,13 +235,17 @@ def _dsr_settling_time(scenario: Scenario, network: Network) -> float:
 
 
 def _calibrated(
-    scenario: Scenario, estimated: dict[frozenset[str], float], settling: float
+    scenario: Scenario,
+    estimated: dict[frozenset[str], float],
+    settling: float,
+    kept_from: str | None,
 ) -> tuple[Scenario, Gains]:
-    """The scenario with the estimated stiffnesses and gains designed for them."""
+    """The scenario with the estimated stiffnesses and gains designed for them. ``kept_from``
+    names the file whose DSR gains set ``settling`` (None: --settling-time did)."""
     import msgspec
 
     from cohesive.protocols.scenario import Spring
-    from cohesive.twin.design import select_gains
+    from cohesive.twin.design import DesignError, select_gains
     from cohesive.twin.network import Network
 
     springs = [
@@ -248,7 +253,16 @@ def _calibrated(
         for s in scenario.springs
     ]
     updated = msgspec.structs.replace(scenario, springs=springs)
-    gains = select_gains(Network.from_scenario(updated), scenario.dt, settling)
+    try:
+        gains = select_gains(Network.from_scenario(updated), scenario.dt, settling)
+    except DesignError as exc:
+        if kept_from is None:
+            raise
+        reason = str(exc).removeprefix("--settling-time: ")
+        raise DesignError(
+            f"{kept_from}: the measured springs cannot keep the settling time of its DSR gains "
+            f"({reason}); give a longer --settling-time"
+        ) from None
     law = msgspec.structs.replace(
         scenario.law, alpha=gains.alpha, beta=gains.beta, gamma=gains.gamma
     )
