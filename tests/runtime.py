@@ -5,6 +5,8 @@ from __future__ import annotations
 import socket
 import subprocess
 import time
+from collections.abc import Callable
+from typing import TypeVar
 
 import zenoh
 
@@ -21,6 +23,12 @@ RT_PRIORITY = 10
 measures the control system, not the stalls other processes on a 2-core machine cause."""
 RT_FLAGS = ["--rt-priority", str(RT_PRIORITY)]
 """The flag that gives a command's control processes RT_PRIORITY."""
+ATTEMPTS = 4
+"""Real-time trials run until one was not stalled, at most this many."""
+STALL_MS = 10.0
+"""A trial whose agents' loop jitter p99 passed this [ms], a third of δt, was stalled."""
+
+Result = TypeVar("Result")
 
 
 def free_port() -> int:
@@ -91,3 +99,17 @@ def launch(
         return launcher.run(), launcher
     finally:
         launcher.close()
+
+
+def unstalled(trial: Callable[[], Result], jitter_ms: Callable[[Result], float]) -> Result:
+    """The first of up to ATTEMPTS runs of ``trial`` whose loop jitter p99 (``jitter_ms`` of its
+    result [ms]: the largest any agent reported) stayed within STALL_MS; AssertionError when
+    every one was stalled. SCHED_FIFO keeps other processes from stalling a trial, not the
+    virtual machine's host, and a stall while D peaks spoils D̄."""
+    stalled = []
+    for _ in range(ATTEMPTS):
+        result = trial()
+        if (jitter := jitter_ms(result)) <= STALL_MS:
+            return result
+        stalled.append(round(jitter, 1))
+    raise AssertionError(f"every trial was stalled: loop jitter p99 {stalled} ms > {STALL_MS} ms")

@@ -11,32 +11,27 @@ DSR's is not: a clean trial gives 1.1–1.3 × the simulator's 0.00563 m (motor 
 counts, load-cell noise), but a stall of a process during the first seconds, when D peaks, can
 multiply it by 3–6. The control processes run under SCHED_FIFO (``--rt-priority``) as on a robot,
 which keeps other processes from stalling them, but not the virtual machine's host: a trial whose
-agents report a loop jitter p99 above STALL_MS was stalled, and is run again (at most ATTEMPTS
-trials, and every one stalled fails). The first unstalled DSR trial (for repeated trials: the
-best seed) must land within 0.7–1.6 × the simulator's. Each check fails the baseline law run in
-place of the DSR (about 10 ×) and a deformation twice what it is (2.3 × or more)."""
+agents report a loop jitter p99 above STALL_MS was stalled, and is run again (``unstalled`` of
+tests/runtime.py). The first unstalled DSR trial (for repeated trials: the best seed) must land
+within 0.7–1.6 × the simulator's. Each check fails the baseline law run in place of the DSR
+(about 10 ×) and a deformation twice what it is (2.3 × or more)."""
 
 from __future__ import annotations
 
 import json
 import subprocess
 import sys
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
-from tests.runtime import RT_FLAGS, free_endpoint
+from tests.runtime import RT_FLAGS, free_endpoint, unstalled
 
 pytestmark = pytest.mark.slow
 
 PAPER = "scenarios/paper.toml"
-ATTEMPTS = 4
-"""Real-time DSR trials run until one was not stalled, at most this many."""
-STALL_MS = 10.0
-"""A trial whose agents' loop jitter p99 passed this [ms], a third of δt, was stalled."""
 DURATION = 5.0
 """Each trial's length [s]."""
 BASELINE_MARGIN = 0.10
@@ -76,16 +71,10 @@ def _dsr_problem(value: float, simulated: float) -> str:
     return "" if low <= ratio <= high else f"DSR D̄ {ratio:.2f} × the simulator's"
 
 
-def _unstalled(trial: Callable[[], dict[str, Any]]) -> dict[str, Any]:
-    """The first of up to ATTEMPTS runs of ``trial`` whose loop jitter p99 stayed within
-    STALL_MS; AssertionError when every one was stalled."""
-    stalled = []
-    for _ in range(ATTEMPTS):
-        result = trial()
-        if result["loop_jitter_p99_ms"] <= STALL_MS:
-            return result
-        stalled.append(round(result["loop_jitter_p99_ms"], 1))
-    raise AssertionError(f"every trial was stalled: loop jitter p99 {stalled} ms > {STALL_MS} ms")
+def _jitter_ms(result: dict[str, Any]) -> float:
+    """The loop jitter p99 [ms] a ``cohesive up --json`` result reports, its agents' largest."""
+    value: float = result["loop_jitter_p99_ms"]
+    return value
 
 
 def test_mixed_trial_two_emulated_robots_and_two_soft_agents() -> None:
@@ -104,7 +93,7 @@ def test_mixed_trial_two_emulated_robots_and_two_soft_agents() -> None:
     assert baseline["virtual"] == []
     assert baseline["law"] == "baseline"
     assert not _baseline_problem(baseline["max_deformation_m"], simulated["baseline"])
-    dsr = _unstalled(lambda: trial("dsr"))
+    dsr = unstalled(lambda: trial("dsr"), _jitter_ms)
     assert dsr["law"] == "dsr"
     value = dsr["max_deformation_m"]
     reduction = 1.0 - value / baseline["max_deformation_m"]
@@ -147,12 +136,13 @@ def test_robots_on_given_serial_ports(tmp_path: Path) -> None:
         assert emulator.stdout is not None
         ports = dict(line.split() for line in iter(emulator.stdout.readline, "ready\n"))
         assert set(ports) == {"r3", "r4"}
-        result = _unstalled(
+        result = unstalled(
             lambda: _cohesive(
                 "up", PAPER, "--serial", f"r3={ports['r3']}", "--serial", f"r4={ports['r4']}",
                 "--agents", "none", "--duration", "3", "--json", *RT_FLAGS, "--listen",
                 free_endpoint(), timeout=120,
-            )
+            ),
+            _jitter_ms,
         )  # fmt: skip
     finally:
         emulator.terminate()

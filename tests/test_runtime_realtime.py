@@ -1,6 +1,7 @@
-"""A real-time trial with four agent processes tracks the simulator: D̄ within 10 % over the
-same 5 s (D̄ peaks within the first 3 s), its steps δt apart in real time, and every agent's
-loop on its period, with few overruns, its jitter and its sensing age measured and small.
+"""A real-time trial with an agent process per robot tracks the simulator, on the paper's chain
+of four and on a ring of six: D̄ within 10 % of `cohesive sim`'s over the same 5 s (D̄ peaks
+within the first 3 s on both), its steps δt apart in real time, and every agent's loop on its
+period, with few overruns, its jitter and its sensing age measured and small.
 
 Each agent reports once a second (``Health``). A robot's typical second, the median of its
 reports while it runs, must show a jitter p99 below a third of a period, a sensing age p99 below
@@ -14,7 +15,8 @@ The control processes run under SCHED_FIFO (``--rt-priority``), as on a robot. U
 scheduler, a stall of a process while D peaks spoils a trial by tens of per cent or more on a
 loaded 2-core machine (measured at a load of 6–10: +497 % and two trials that never started;
 under SCHED_FIFO at the same load, +10 %, +77 % and +12 % for the mixed hardware trial). A
-trial still gets a second attempt; a systematic error fails both."""
+trial whose agents reported a loop jitter p99 above STALL_MS was stalled and runs again
+(``unstalled`` of tests/runtime.py); the first unstalled trial must be within every bound."""
 
 from __future__ import annotations
 
@@ -26,6 +28,7 @@ import subprocess
 import sys
 from collections import defaultdict
 from collections.abc import Iterator
+from operator import itemgetter
 
 import pytest
 import zenoh
@@ -36,23 +39,23 @@ from cohesive.protocols.scenario import load_scenario
 from cohesive.protocols.session import NetworkOptions
 from cohesive.twin.launcher import Launcher, Plan
 from cohesive.twin.metrics import TrialMetrics
-from tests.runtime import RT_PRIORITY, free_endpoint
+from tests.runtime import RT_PRIORITY, free_endpoint, unstalled
 
-PAPER = "scenarios/paper.toml"
-SCENARIO = load_scenario(PAPER)
+NETWORKS = ["scenarios/paper.toml", "tests/scenarios/ring6.toml"]
+"""The paper's chain of four, and a ring of six led from one robot: a cycle, so the force of the
+leader's motion reaches the far side of the ring by two paths."""
 DURATION = 5.0
-STEPS = round(DURATION / SCENARIO.dt)
-PERIOD_MS = 1e3 * SCENARIO.dt
-ATTEMPTS = 2
 TOLERANCE = 0.10
-"""D̄ against the simulator's, relative: +1 to +4 % on a quiet machine, +6.2 and +6.3 % at a
-load of 5 from other work (SCHED_FIFO keeps stalls out, not the extra latency); the baseline
-law in place of the DSR is +900 %."""
-JITTER_BOUND_MS = PERIOD_MS / 3
-"""A robot's typical jitter p99 stays below a third of a period [ms] (measured: 0.2–6 ms)."""
-AGE_BOUND_MS = 2 * PERIOD_MS / 3
-"""A robot's typical sensing age p99 stays below two thirds of a period [ms] (measured: 3.6–16
-ms, the most on a loaded machine); a force that waits for the twin's tick has one near δt."""
+"""D̄ against the simulator's, relative. The chain: +1 to +4 % on a quiet machine, +6.2 and
++6.3 % at a load of 5 from other work (SCHED_FIFO keeps stalls out, not the extra latency); the
+baseline law in place of the DSR is +900 %. The ring, six agents and the twin on 2 cores: +0.4
+to +1.9 % in 5 trials (largest jitter p99 2.6–6.4 ms, sensing age p99 6.6–12.4 ms); the
+baseline law in place of the DSR is +657 %."""
+JITTER_SHARE = 1 / 3
+"""A robot's typical jitter p99 stays below this share of a period (measured: 0.2–6 ms)."""
+AGE_SHARE = 2 / 3
+"""A robot's typical sensing age p99 stays below this share of a period (measured: 3.6–16 ms,
+the most on a loaded machine); a force that waits for the twin's tick has one near δt."""
 OVERRUN_SHARE = 0.1
 """An agent may overrun at most this share of the trial's updates: a stall of the machine costs
 a few (measured: 3–9 in a trial), a loop a period late overruns at every update."""
@@ -84,9 +87,10 @@ class TimedLauncher(Launcher):
         return found
 
 
-def _reference() -> float:
+def _reference(path: str) -> float:
+    """The simulator's D̄ [m] for the scenario at ``path`` over DURATION."""
     done = subprocess.run(
-        [sys.executable, "-m", "cohesive.cli", "sim", PAPER, "--duration", str(DURATION),
+        [sys.executable, "-m", "cohesive.cli", "sim", path, "--duration", str(DURATION),
          "--json"],
         capture_output=True, text=True, check=True, timeout=300,
     )  # fmt: skip
@@ -96,49 +100,52 @@ def _reference() -> float:
 
 def _problems(metrics: TrialMetrics, launcher: TimedLauncher, reference: float) -> list[str]:
     """What in this trial is out of bounds (empty when all is well)."""
+    scenario = launcher.plan.scenario
+    period_ms = 1e3 * scenario.dt
     problems = []
     deviation = float(metrics.deformation.max()) / reference - 1.0
     if abs(deviation) > TOLERANCE:
         problems.append(f"D̄ {100 * deviation:+.1f} % from the simulator")
     times = {s.step: s.time for s in launcher.observed.snapshots.values()}
     steps, span = max(times) - min(times), times[max(times)] - times[min(times)]
-    if abs(span - steps * SCENARIO.dt) > 0.02 * steps * SCENARIO.dt:
+    if abs(span - steps * scenario.dt) > 0.02 * steps * scenario.dt:
         problems.append(f"the twin's {steps} steps took {span:.2f} s")
     reports = launcher.running_reports()
-    assert sorted(reports) == SCENARIO.robot_ids, sorted(reports)
+    assert sorted(reports) == sorted(scenario.robot_ids), sorted(reports)
     for robot, healths in sorted(reports.items()):
         typical = {
-            "jitter p99": (statistics.median(h.jitter_p99_ms for h in healths), JITTER_BOUND_MS),
+            "jitter p99": (
+                statistics.median(h.jitter_p99_ms for h in healths),
+                JITTER_SHARE * period_ms,
+            ),
             "sensing age p99": (
                 statistics.median(h.sensing_age_p99_ms for h in healths),
-                AGE_BOUND_MS,
+                AGE_SHARE * period_ms,
             ),
         }
         for what, (value, bound) in typical.items():
             if not 0.0 < value < bound:
                 problems.append(f"{robot}: {what} {value:.1f} ms")
         period = statistics.median(h.period_mean_ms for h in healths)
-        if abs(period - PERIOD_MS) > 0.1 * PERIOD_MS:
+        if abs(period - period_ms) > 0.1 * period_ms:
             problems.append(f"{robot}: mean period {period:.1f} ms")
-        if healths[-1].overruns > OVERRUN_SHARE * STEPS:
+        if healths[-1].overruns > OVERRUN_SHARE * DURATION / scenario.dt:
             problems.append(f"{robot}: {healths[-1].overruns} overruns")
     return problems
 
 
 @pytest.mark.slow
-def test_realtime_trial_with_four_agents_tracks_the_simulator() -> None:
-    reference = _reference()
+@pytest.mark.parametrize("path", NETWORKS)
+def test_realtime_trial_with_an_agent_per_robot_tracks_the_simulator(path: str) -> None:
+    scenario = load_scenario(path)
+    reference = _reference(path)
     plan = Plan(
-        PAPER, SCENARIO, SCENARIO.robot_ids, "realtime", "dsr", DURATION, rt_priority=RT_PRIORITY
+        path, scenario, scenario.robot_ids, "realtime", "dsr", DURATION, rt_priority=RT_PRIORITY
     )
-    attempts: list[list[str]] = []
     endpoint = free_endpoint()
     with router(endpoint):  # the trial's traffic under SCHED_FIFO too, not in this process
-        for _ in range(ATTEMPTS):
-            attempts.append(_trial(plan, endpoint, reference))
-            if not attempts[-1]:
-                break
-    assert not attempts[-1], f"every trial was out of bounds: {attempts}"
+        jitter_ms, problems = unstalled(lambda: _trial(plan, endpoint, reference), itemgetter(0))
+    assert not problems, f"{problems} (largest loop jitter p99 {jitter_ms:.1f} ms)"
 
 
 @contextlib.contextmanager
@@ -158,14 +165,16 @@ def router(endpoint: str) -> Iterator[None]:
         process.wait(30)
 
 
-def _trial(plan: Plan, endpoint: str, reference: float) -> list[str]:
-    """One trial through the router at ``endpoint``; what in it is out of bounds."""
+def _trial(plan: Plan, endpoint: str, reference: float) -> tuple[float, list[str]]:
+    """One trial through the router at ``endpoint``: the largest loop jitter p99 [ms] an agent
+    reported, and what in the trial is out of bounds."""
     launcher = TimedLauncher(plan, NetworkOptions(), lambda _: None, router=endpoint)
     try:
         metrics = launcher.run()
-        assert metrics.count == STEPS + 1
+        assert metrics.count == round(DURATION / plan.scenario.dt) + 1
         agents = [child for child in launcher.children if child.name != "twin"]
-        assert [os.sched_getscheduler(a.process.pid) for a in agents] == [os.SCHED_FIFO] * 4
-        return _problems(metrics, launcher, reference)
+        schedulers = [os.sched_getscheduler(a.process.pid) for a in agents]
+        assert schedulers == [os.SCHED_FIFO] * len(plan.agents)
+        return launcher.observed.jitter_p99_ms, _problems(metrics, launcher, reference)
     finally:
         launcher.close()

@@ -1,6 +1,8 @@
 """The serial driver against the in-process emulator on a real pty, and over socket://: the tare
 removes the load cell's bias, the robot's sign and scale give newtons in the world frame,
-readings are carried forward to the instant of the read, and flag mistakes are one line."""
+readings are carried forward to the instant of the read, and flag mistakes are one line. The
+force is checked on the paper's chain and on grid9's centre robot, moving diagonally against
+three springs of the rig at once."""
 
 from __future__ import annotations
 
@@ -20,18 +22,24 @@ from cohesive.agent.clock import MonotonicClock
 from cohesive.agent.scheduling import rt_priority_for_new_threads
 from cohesive.agent.serial_driver import LinkConfig, SerialDriver
 from cohesive.protocols.hardware import Hardware, Rig
-from cohesive.protocols.scenario import Robot, load_scenario
+from cohesive.protocols.scenario import Robot, Scenario, load_scenario
 from cohesive.twin.emulation.emulator import Emulator
 from tests.runtime import RT_PRIORITY
 
-PAPER = load_scenario("scenarios/paper.toml")
+Vector = tuple[float, float, float]
 
 
 def _flipped(robot: Robot) -> Robot:
     return msgspec.structs.replace(robot, force_sign=-1, force_scale=2.0)
 
 
-SCENARIO = msgspec.structs.replace(PAPER, robots=[_flipped(r) for r in PAPER.robots])
+def _flipped_scenario(path: str) -> Scenario:
+    """The scenario at ``path`` with every robot's load cell mounted reversed, at 2 N a unit."""
+    scenario = load_scenario(path)
+    return msgspec.structs.replace(scenario, robots=[_flipped(r) for r in scenario.robots])
+
+
+SCENARIO = _flipped_scenario("scenarios/paper.toml")
 RIG = Rig(hardware=Hardware(force_noise=0.0005, force_bias=0.05))
 
 
@@ -39,35 +47,63 @@ def _sleep_until(moment: float) -> None:
     time.sleep(max(0.0, moment - time.monotonic()))
 
 
-def test_tare_sign_scale_and_readings_carried_to_the_read(tmp_path: Path) -> None:
+def _physical_stiffness(scenario: Scenario, robot: str, emulated: list[str]) -> float:
+    """Σ k̂ [N/m] of ``robot``'s springs whose other end the emulator plays too, by hand from
+    the scenario's springs (a spring to a robot not emulated is no part of the rig)."""
+    total = 0.0
+    for spring in scenario.springs:
+        a, b = spring.between
+        if robot in (a, b) and (b if a == robot else a) in emulated:
+            total += spring.stiffness
+    return total
+
+
+@pytest.mark.parametrize(
+    ("path", "emulated", "robot", "velocity"),
+    [
+        ("scenarios/paper.toml", ["r1", "r2"], "r2", (0.0, 0.03, 0.0)),
+        # grid9's centre: springs to r2, r4 and r6 on the rig, and none to r8, not emulated.
+        ("scenarios/grid9.toml", ["r2", "r4", "r5", "r6"], "r5", (0.03, 0.02, 0.0)),
+    ],
+)
+def test_tare_sign_scale_and_readings_carried_to_the_read(
+    tmp_path: Path, path: str, emulated: list[str], robot: str, velocity: Vector
+) -> None:
+    scenario = _flipped_scenario(path)
+    row = emulated.index(robot)
     clock = MonotonicClock()
     with (
         rt_priority_for_new_threads(RT_PRIORITY),  # this loop, the emulator and the driver
-        Emulator(SCENARIO, ["r1", "r2"], tmp_path, RIG, seed=3) as emulator,
+        Emulator(scenario, emulated, tmp_path, RIG, seed=3) as emulator,
     ):
         gain = -1 * 2.0  # the robot's force_sign × force_scale, as the agent passes it
-        link = LinkConfig(str(emulator.ports["r2"]), force_gain=gain)
+        link = LinkConfig(str(emulator.ports[robot]), force_gain=gain)
         with SerialDriver(link, clock, Counter()) as driver:
             at_rest = driver.read()
             assert at_rest.force is not None
             assert np.all(np.abs(at_rest.force) < 0.002)  # the 0.05 N bias is tared away
             errors = []
             start = time.monotonic()
-            for k in range(40):  # r2 moves +y at 0.03 m/s in position-target steps
-                deadline = start + (k + 1) * PAPER.dt
+            for k in range(40):  # the robot moves at ``velocity`` in position-target steps
+                deadline = start + (k + 1) * scenario.dt
                 reading = driver.read()
-                errors.append(reading.position[1] - emulator.physics.position[1, 1])
-                driver.command(np.array([0.0, 0.03, 0.0]), deadline - time.monotonic())
+                errors.append(reading.position - emulator.physics.position[row])
+                driver.command(np.array(velocity), deadline - time.monotonic())
                 _sleep_until(deadline)
             time.sleep(0.3)
             reading = driver.read()
     resolution = RIG.hardware.encoder_resolution if RIG.hardware else 0.0
     assert np.max(np.abs(errors[1:])) < 2 * resolution + 1e-4
-    moved = reading.position[1]
-    assert moved == pytest.approx(0.03 * 40 * PAPER.dt, rel=0.03)
+    moved = reading.position
+    planned = np.array(velocity) * 40 * scenario.dt
+    assert np.linalg.norm(moved - planned) <= 0.03 * np.linalg.norm(planned), moved
     assert reading.force is not None
-    # r2 moved ahead of r1 on the 5 N/m spring: f_2 = k (y_2 − y_1) > 0, in newtons.
-    assert reading.force[1] == pytest.approx(5.0 * moved, rel=0.03)
+    # The robot moved ahead of its resting neighbours on the rig: f = Σ k (y − y_j), newtons.
+    expected = _physical_stiffness(scenario, robot, emulated) * moved
+    assert np.linalg.norm(reading.force - expected) <= 0.03 * np.linalg.norm(expected), (
+        reading.force,
+        expected,
+    )
 
 
 def _bridge(server: socket.socket, device: Path, stop: threading.Event) -> None:
