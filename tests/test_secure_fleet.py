@@ -1,7 +1,8 @@
 """A secured fleet, with real processes and real mTLS on loopback: ``cohesive up --secure``
-computes what the simulator does, and records as an observer; clients the router refuses (no
-certificate, another fleet's CA, an expired certificate) each get the reason in one line; an
-observer cannot command the fleet, and nothing it sends during a running trial has any effect.
+computes what the simulator does (lockstep to 1e-9, real time within 5 %) and records as an
+observer; the viewer follows it as an observer; clients the router refuses (no certificate,
+another fleet's CA, an expired certificate) each get the reason in one line; an observer cannot
+command the fleet, and nothing the observer or another robot sends during a trial changes it.
 
 The key folders come from ``cohesive keys init``; the expired certificate is issued by the
 fleet's own CA with a validity that ended yesterday."""
@@ -10,6 +11,8 @@ from __future__ import annotations
 
 import datetime as dt
 import json
+import re
+import signal
 import subprocess
 import sys
 import time
@@ -26,6 +29,7 @@ from cohesive.twin.security.folder import add_identity
 from tests.conftest import PAPER
 from tests.runtime import RT_FLAGS, unstalled
 from tests.security import client_config, tls_endpoint
+from tests.viewing import ViewerProcess
 
 pytestmark = pytest.mark.slow
 
@@ -236,3 +240,26 @@ def test_nothing_an_observer_or_another_robot_sends_changes_a_secured_trial(
     assert report.returncode == 0, report.stderr
     recorded = json.loads(report.stdout)
     assert recorded["max_deformation_m"] == pytest.approx(simulated["max_deformation_m"], 1e-9)
+
+
+def test_the_viewer_follows_a_secured_trial_as_an_observer(fleet_keys: Path) -> None:
+    endpoint = tls_endpoint()
+    viewer = ViewerProcess("--secure", str(fleet_keys), "--connect", endpoint, "--scenario",
+                           str(PAPER))  # fmt: skip
+    try:
+        viewer.wait_said("waiting")
+        done = _run("up", str(PAPER), "--secure", str(fleet_keys), "--clock", "lockstep",
+                    "--duration", "3", "--json", "--listen", endpoint)  # fmt: skip
+        assert done.returncode == 0, done.stderr
+        steps = json.loads(done.stdout)["steps"]
+        viewer.wait_said("trial 1")
+        code = viewer.finish(signal.SIGINT)
+    finally:
+        viewer.stop()
+    assert code == 0, viewer.errors
+    pattern = r"cohesive view: stopped after (\d+) frames; (\d+) messages received, (\d+) dropped"
+    found = re.fullmatch(pattern, viewer.errors[-1])
+    assert found, viewer.errors
+    frames, received, dropped = map(int, found.groups())
+    assert (frames > 0, dropped) == (True, 0)
+    assert received >= steps + 1, "every snapshot"
