@@ -1,7 +1,7 @@
 """The twin's estimate of a robot's clock offset, against the true offset and deliveries of
 simulated states: it is the true offset plus the fastest delivery of the last window, a state
-sent "in the future" is refused and leaves it as it was, and one that came first is forgotten
-within the window."""
+sent "in the future" is refused and leaves it as it was (two in a row too), one that came first
+is forgotten within the window, and a start whose deliveries were late costs two states."""
 
 from __future__ import annotations
 
@@ -58,14 +58,19 @@ def test_a_future_state_that_comes_first_is_forgotten_within_the_window() -> Non
         assert abs(e - (OFFSET + FASTEST)) < 1e-9
 
 
-def test_a_first_delivery_slower_than_the_bound_refuses_others_for_one_window_only() -> None:
+def test_first_deliveries_slower_than_the_bound_refuse_two_others_then_give_way() -> None:
     bound = offset_bound(DT)
     estimate = OffsetEstimate(bound)
-    assert estimate.update(OFFSET + 2 * bound, 0.0) is not None  # delivered 2 bounds late
-    sends = range(1, 200)
-    results = [estimate.update(k * DT + OFFSET + FASTEST, k * DT) for k in sends]
-    # The slow state's receipt, OFFSET + 2 bound, is out of the window once k δt + FASTEST
-    # passes OFFSET_WINDOW + 2 bound.
-    expired = [k * DT + FASTEST - 2 * bound > OFFSET_WINDOW for k in sends]
-    assert [r is None for r in results] == [not e for e in expired]
-    assert all(abs(r - (OFFSET + FASTEST)) < 1e-9 for r in results if r is not None)
+    for k in range(3):  # a stall at the start: three states delivered 2 bounds late
+        assert estimate.update(k * DT + OFFSET + 2 * bound, k * DT) is not None
+    results = [estimate.update(k * DT + OFFSET + FASTEST, k * DT) for k in range(3, 200)]
+    assert results[:2] == [None, None]  # refused and counted, as a forgery would be
+    assert all(r is not None and abs(r - (OFFSET + FASTEST)) < 1e-9 for r in results[2:])
+
+
+def test_future_states_in_a_row_are_refused_until_they_confirm_each_other() -> None:
+    ahead = 10.0
+    forged = {k: k * DT + ahead for k in (100, 101)}  # two: both refused
+    estimates = _feed(OffsetEstimate(offset_bound(DT)), range(200), forged)
+    assert estimates[100:102] == [None, None]
+    assert all(e is not None and abs(e - (OFFSET + FASTEST)) < 1e-9 for e in estimates[102:])

@@ -263,3 +263,26 @@ def test_the_viewer_follows_a_secured_trial_as_an_observer(fleet_keys: Path) -> 
     frames, received, dropped = map(int, found.groups())
     assert (frames > 0, dropped) == (True, 0)
     assert received >= steps + 1, "every snapshot"
+
+
+def test_up_passes_its_zenoh_config_to_every_process_it_starts(
+    fleet_keys: Path, tmp_path: Path
+) -> None:
+    """A TLS-only router configured by file alone: its processes reach it only if they get
+    the file (its CA) too."""
+    router = load_fleet_keys(fleet_keys).identity("router")
+    tls = {
+        "root_ca_certificate": str(router.ca),
+        "listen_certificate": str(router.certificate),
+        "listen_private_key": str(router.key),
+    }
+    config = tmp_path / "tls-router.json5"
+    endpoint = tls_endpoint()
+    settings = {"listen": {"endpoints": [endpoint]},
+                "transport": {"link": {"protocols": ["tls"], "tls": tls}}}  # fmt: skip
+    config.write_text(json.dumps(settings))
+    done = _run("up", str(PAPER), "--zenoh-config", str(config), "--clock", "lockstep",
+                "--duration", "3", "--json")  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    trial, simulated = json.loads(done.stdout), _simulated(3.0)
+    assert trial["max_deformation_m"] == pytest.approx(simulated["max_deformation_m"], rel=1e-9)

@@ -167,7 +167,9 @@ def test_a_viewer_started_first_follows_two_trials_in_one_browser_session() -> N
             page.screenshot(path=str(ARTIFACTS / "viewer-two-trials.png"))
         finally:
             browser.close()
-    assert [line for line in child.errors if "trial" in line] == [
-        f"cohesive view: trial 1 of fleet '{fleet}': 4 robots, twin ready",
-        f"cohesive view: trial 2 of fleet '{fleet}': 4 robots, twin ready",
-    ]
+    said = [line for line in child.errors if "trial" in line]
+    # The twin's first status the viewer hears is "ready", or "running" on a loaded machine.
+    assert [line.rsplit(" ", 1)[0] for line in said] == [
+        f"cohesive view: trial {number} of fleet '{fleet}': 4 robots, twin" for number in (1, 2)
+    ], said
+    assert {line.rsplit(" ", 1)[1] for line in said} <= {"ready", "running"}, said

@@ -298,7 +298,7 @@ def add_network_arguments(parser: argparse.ArgumentParser, identity: str) -> Non
     _add_listen_and_config(group, f"none, {DEFAULT_ENDPOINT} for a command that hosts the router")
     group.add_argument(
         "--fleet",
-        help=f"trial name in every key (default: the --secure folder's, else {DEFAULT_FLEET})",
+        help=f"trial name in every key (default: {DEFAULT_FLEET}, or the --secure folder's)",
     )
     _add_security(group, identity)
 
@@ -322,8 +322,8 @@ def _add_listen_and_config(group: argparse._ArgumentGroup, listen_default: str) 
     group.add_argument(
         "--zenoh-config",
         metavar="FILE",
-        help="standard Zenoh JSON5 config, laid over the defaults (loopback, no scouting, "
-        "a 1 s lease): what it sets wins",
+        help="standard Zenoh JSON5 config, laid over the embedded one: what it sets wins "
+        "(default: none; loopback, no scouting, a 1 s lease)",
     )
 
 
@@ -344,7 +344,7 @@ def _add_security(group: argparse._ArgumentGroup, identity: str) -> None:
         "--insecure",
         action="store_true",
         help="allow listening off loopback without --secure: anyone who reaches the port can "
-        "then command the robots",
+        "then command the robots (default: refused)",
     )
 
 

@@ -8,9 +8,11 @@ the clocks' drift and forgets any one sample within the window.
 
 A sample below the estimate by more than the bound claims a delivery faster than every one of
 the last window's by that much. Delivery jitter does not do that (see ``offset_bound``); a send
-time in the future does, so such a state is refused and the estimate stays. A future send time
-that comes first, before any genuine state, passes out of the window within ``OFFSET_WINDOW``.
-Pure; one thread (the caller locks).
+time in the future does, so such a state is refused and the estimate stays. Only the same claim
+from ``CONFIRMATIONS`` states in a row is taken: then the window's deliveries were all late (a
+stall at the trial's start, a loaded machine), and the new level is the truth. A future send
+time that comes first, before any genuine state, passes out of the window within
+``OFFSET_WINDOW``. Pure; one thread (the caller locks).
 """
 
 from __future__ import annotations
@@ -22,6 +24,9 @@ OFFSET_WINDOW = 1.0
 δt, enough to hold a fast delivery, and short beside crystal drift (~50 ppm: 50 µs per s)."""
 BOUND_PERIODS = 3
 """The bound in update periods δt (``offset_bound``)."""
+CONFIRMATIONS = 3
+"""States in a row below the bound that set a new, lower estimate: a robot whose first states
+came late is refused for two periods, not a whole window; one forged state is always refused."""
 
 
 def offset_bound(dt: float) -> float:
@@ -41,6 +46,8 @@ class OffsetEstimate:
         """The largest step down [s] one sample may take."""
         self.window = window
         """Seconds of receipts the estimate covers [s]."""
+        self._below = 0
+        """Samples in a row refused so far for lying below the bound."""
         self._samples: deque[tuple[float, float]] = deque()
         """(receipt [s], receipt − send [s]) within the window, in order of receipt, the
         second value strictly increasing: the front is the smallest, and a sample is dropped
@@ -49,13 +56,16 @@ class OffsetEstimate:
     def update(self, receipt: float, sent: float) -> float | None:
         """The estimate [s] with a state sent at ``sent`` (robot clock) received at ``receipt``
         (twin clock); None, leaving the estimate as it was, for a sample more than ``bound``
-        below it."""
+        below it, unless CONFIRMATIONS such samples came in a row."""
         samples = self._samples
         while samples and receipt - samples[0][0] > self.window:
             samples.popleft()
         value = receipt - sent
         if samples and value < samples[0][1] - self.bound:
-            return None
+            self._below += 1
+            if self._below < CONFIRMATIONS:
+                return None
+        self._below = 0
         while samples and samples[-1][1] >= value:
             samples.pop()
         samples.append((receipt, value))
