@@ -157,6 +157,7 @@ def test_a_lockstep_trial_is_recorded_whole(tmp_path: Path) -> None:
     assert info["cohesive"]["cohesive-viewer version"] == metadata.version("cohesive-viewer")
     assert info["cohesive"]["cohesive-protocols version"] == metadata.version("cohesive-protocols")
     assert info["cohesive"]["fleet"] == "rec"
+    assert info["cohesive"]["link"] == "plain"
 
 
 # --- payloads, signals, kill -9 ---------------------------------------------------------

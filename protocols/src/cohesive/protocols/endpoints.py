@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import ipaddress
 
+DEFAULT_HOSTS = ("127.0.0.1", "localhost")
+"""The addresses a router's certificate names unless told otherwise: this machine's loopback."""
+
 
 def address(endpoint: str) -> tuple[str, str]:
     """The host (without IPv6 brackets) and port of ``endpoint``; the port is "" when absent."""

@@ -39,6 +39,9 @@ DEFAULT_SECURE_ENDPOINT = "tls/127.0.0.1:7447"
 """The default endpoint of a secured fleet (--secure)."""
 SECURE_ENV = "COHESIVE_SECURE"
 """The environment variable that stands for --secure DIR."""
+THROWAWAY_KEYS = object()
+"""The value of a bare --secure, on the one command that takes it (``cohesive demo``): a
+throwaway key folder that the command makes for itself."""
 LEASE_MS = 1000
 """Link lease [ms]; with 4 keep-alives per lease a silent peer is dropped in about 1 s."""
 
@@ -283,9 +286,12 @@ def _insert(config: zenoh.Config, key: str, value: object, flag: str) -> None:
         raise UserError(f"{flag} {shown}: not allowed for {key}: {reason}") from None
 
 
-def add_network_arguments(parser: argparse.ArgumentParser, identity: str) -> None:
+def add_network_arguments(
+    parser: argparse.ArgumentParser, identity: str, throwaway: bool = False
+) -> None:
     """--connect, --listen, --zenoh-config, --fleet and the security flags, the same on every
-    networked command; ``identity`` is its default --identity, as the help shows it."""
+    networked command; ``identity`` is its default --identity, as the help shows it. With
+    ``throwaway``, a bare --secure gives ``THROWAWAY_KEYS`` (the command makes the folder)."""
     group = parser.add_argument_group("network")
     group.add_argument(
         "--connect",
@@ -300,7 +306,7 @@ def add_network_arguments(parser: argparse.ArgumentParser, identity: str) -> Non
         "--fleet",
         help=f"trial name in every key (default: the --secure folder's, else {DEFAULT_FLEET})",
     )
-    _add_security(group, identity)
+    _add_security(group, identity, throwaway)
 
 
 def add_router_arguments(parser: argparse.ArgumentParser) -> None:
@@ -327,13 +333,17 @@ def _add_listen_and_config(group: argparse._ArgumentGroup, listen_default: str) 
     )
 
 
-def _add_security(group: argparse._ArgumentGroup, identity: str) -> None:
+def _add_security(group: argparse._ArgumentGroup, identity: str, throwaway: bool = False) -> None:
     group.add_argument(
         "--secure",
+        nargs="?" if throwaway else None,
+        const=THROWAWAY_KEYS if throwaway else None,
         metavar="DIR",
         default=os.environ.get(SECURE_ENV) or None,
         help="mTLS with the fleet's key folder (cohesive keys init): every link encrypted, "
-        f"and the router lets each identity do its own part only (default: ${SECURE_ENV})",
+        "and the router lets each identity do its own part only"
+        + ("; with no DIR, a throwaway key folder, removed at exit" if throwaway else "")
+        + f" (default: ${SECURE_ENV})",
     )
     group.add_argument(
         "--identity",

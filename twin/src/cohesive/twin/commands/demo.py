@@ -9,28 +9,36 @@ needed. The recordings and the report's figures stay in --out; `cohesive view --
 DIR/dsr.mcap` plays one again. The viewer stays open after Table I until Ctrl-C (--view-exit:
 the demo ends with the table). Ctrl-C ends every process.
 
+--secure runs the whole demo secured: its router serves mTLS only with the fleet's ACL, each
+agent and the twin prove their identities, the viewer and the recorder watch as `observer`.
+A bare --secure makes a throwaway key folder for the scenario (its path is printed), removed
+at exit, Ctrl-C included; --secure DIR uses the key folder DIR.
+
 examples:
   cohesive demo
   cohesive demo --duration 60 --port 8081 --out demo
   cohesive demo --duration 10 --view-exit
+  cohesive demo --secure
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import subprocess
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
 
 from cohesive.agent.scheduling import add_rt_priority_argument
 from cohesive.cli.flags import LAW_KINDS, positive
-from cohesive.protocols.session import NetworkOptions, add_network_arguments
+from cohesive.protocols.session import THROWAWAY_KEYS, NetworkOptions, add_network_arguments
 from cohesive.twin.commands.shipped import SHIPPED, scenario_path
 from cohesive.twin.commands.terminal import announcer, status_line
 
 if TYPE_CHECKING:
+    from cohesive.protocols.scenario import Scenario
     from cohesive.twin.launcher import Plan
 
 DURATION = 30.0
@@ -62,7 +70,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--out", metavar="DIR", help="recordings and figures (default: cohesive-demo-<time>)"
     )
     add_rt_priority_argument(parser)
-    add_network_arguments(parser, "router, the router it hosts")
+    add_network_arguments(parser, "router, the router it hosts", throwaway=True)
 
 
 def run(args: argparse.Namespace, out: TextIO) -> int:
@@ -85,8 +93,6 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     if taken:
         raise UserError(f"--out: {', '.join(taken)} exists; choose another folder")
     folder.mkdir(parents=True, exist_ok=True)
-    options = network_options(args, "router").for_router()
-    endpoint = options.listening[0]
     tty = sys.stderr.isatty()
     progress, announce = status_line(tty), announcer(tty)
 
@@ -102,7 +108,14 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             rt_priority=args.rt_priority,
         )
 
-    with interrupt_on_sigterm(), tempfile.TemporaryDirectory(prefix="cohesive-demo-") as logs:
+    with (
+        interrupt_on_sigterm(),
+        tempfile.TemporaryDirectory(prefix="cohesive-demo-") as logs,
+        _key_folder(args, scenario) as secure,
+    ):
+        given = argparse.Namespace(**{**vars(args), "secure": secure})
+        options = network_options(given, "router").for_router()
+        endpoint = options.listening[0]
         argv = [sys.executable, "-m", "cohesive.cli", "view"]
         argv += [] if args.port is None else ["--port", str(args.port)]
         argv += ["--scenario", path, *options.child_argv(endpoint)]
@@ -113,6 +126,8 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             return 1
         try:
             announce(f"viewer: {url}  (open it in a browser; it follows both trials)")
+            if args.secure is THROWAWAY_KEYS:
+                announce(f"keys: a throwaway key folder {secure} (removed at exit)")
             with open_session(options, "router", router_settings(options)):
                 code = _trials(plan_for, options, endpoint, progress, announce)
             code = code or _table(recordings, folder, out)
@@ -122,6 +137,30 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             return code
         finally:
             viewer.end()
+
+
+@contextlib.contextmanager
+def _key_folder(args: argparse.Namespace, scenario: Scenario) -> Iterator[str | None]:
+    """The --secure key folder: a throwaway one for the scenario (removed on exit, Ctrl-C
+    included) for a bare --secure, else the one given, or None."""
+    if args.secure is not THROWAWAY_KEYS:
+        yield args.secure
+        return
+    import datetime as dt
+
+    from cohesive.protocols.endpoints import address
+    from cohesive.protocols.keys import DEFAULT_FLEET, check_fleet
+    from cohesive.twin.security.folder import throwaway_folder
+
+    listening = NetworkOptions(listen=tuple(args.listen), config_file=args.zenoh_config).listening
+    with throwaway_folder(
+        fleet=check_fleet(args.fleet or DEFAULT_FLEET),
+        scenario=scenario.name,
+        robots=scenario.robot_ids,
+        hosts=[address(endpoint)[0] for endpoint in listening],
+        now=dt.datetime.now(dt.UTC),
+    ) as keys:
+        yield str(keys.folder)
 
 
 def _table(recordings: dict[str, Path], folder: Path, out: TextIO) -> int:

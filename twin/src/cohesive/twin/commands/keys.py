@@ -23,9 +23,9 @@ import re
 from typing import TextIO
 
 from cohesive.cli.flags import folder_to_fill
+from cohesive.protocols.endpoints import DEFAULT_HOSTS
 
 DEFAULT_DAYS = 365
-DEFAULT_HOSTS = ("127.0.0.1", "localhost")
 _LABEL = r"[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?"
 _DNS = re.compile(rf"^(?=.{{1,253}}$){_LABEL}(\.{_LABEL})*$")
 

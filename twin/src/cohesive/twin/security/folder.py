@@ -10,7 +10,9 @@ from __future__ import annotations
 import datetime as dt
 import os
 import re
-from collections.abc import Sequence
+import tempfile
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,6 +30,7 @@ from cohesive.protocols.credentials import (
     check_private,
     load_fleet_keys,
 )
+from cohesive.protocols.endpoints import DEFAULT_HOSTS
 from cohesive.protocols.errors import UserError
 from cohesive.protocols.names import KEY_NAME
 from cohesive.twin.security.certificates import Issued, expiry, issue, load_issued, make_ca
@@ -35,6 +38,8 @@ from cohesive.twin.security.certificates import Issued, expiry, issue, load_issu
 _NAME = re.compile(KEY_NAME)
 RESERVED = ("ca",)
 """Names that no identity may take: the CA's files are ca.pem and ca.key."""
+THROWAWAY_DAYS = 1
+"""Validity of a throwaway key folder's certificates [days]."""
 
 
 @dataclass(frozen=True)
@@ -90,6 +95,27 @@ def init_folder(
     table = KeyTable(fleet=fleet, scenario=scenario, identities=dict(identities))
     _write(folder / TABLE_FILE, _table_text(table))
     return FleetKeys(folder, table)
+
+
+@contextmanager
+def throwaway_folder(
+    *, fleet: str, scenario: str, robots: Sequence[str], hosts: Sequence[str], now: dt.datetime
+) -> Iterator[FleetKeys]:
+    """A key folder for one run (one operator, one observer, valid a day from ``now``), made in
+    a new private temporary directory and removed with it on exit, KeyboardInterrupt included.
+    The router's certificate names loopback and ``hosts``."""
+    with tempfile.TemporaryDirectory(prefix="cohesive-keys-") as parent:
+        yield init_folder(
+            Path(parent),
+            fleet=fleet,
+            scenario=scenario,
+            robots=robots,
+            operators=1,
+            observers=1,
+            hosts=list(dict.fromkeys([*DEFAULT_HOSTS, *hosts])),
+            days=THROWAWAY_DAYS,
+            now=now,
+        )
 
 
 def add_identity(folder: Path, name: str, role: Role, days: int, now: dt.datetime) -> Listed:

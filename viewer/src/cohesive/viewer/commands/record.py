@@ -25,7 +25,7 @@ import sys
 from pathlib import Path
 from typing import IO, TextIO
 
-from cohesive.protocols.session import add_network_arguments
+from cohesive.protocols.session import NetworkOptions, add_network_arguments
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -84,7 +84,7 @@ def _record(args: argparse.Namespace) -> int:
     from cohesive.viewer.recording import Recording
 
     options = network_options(args, "observer")
-    info = _info(options.fleet, args.scenario)
+    info = _info(options, args.scenario)
     scenario = load_scenario(args.scenario) if args.scenario else None
     path = Path(args.out or f"{options.fleet}-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
     done = threading.Event()
@@ -150,8 +150,9 @@ def _create(path: Path) -> IO[bytes]:
         raise UserError(f"--out: cannot create {path}: {exc.strerror}") from None
 
 
-def _info(fleet: str, scenario: str | None) -> dict[str, dict[str, str]]:
-    """The recording's metadata: what was recorded, by which versions, and the scenario text."""
+def _info(options: NetworkOptions, scenario: str | None) -> dict[str, dict[str, str]]:
+    """The recording's metadata: what was recorded, by which versions, how the recorder was
+    linked ("mTLS as <identity>" or "plain"), and the scenario text."""
     import datetime
 
     from cohesive.protocols import keys
@@ -159,10 +160,12 @@ def _info(fleet: str, scenario: str | None) -> dict[str, dict[str, str]]:
     from cohesive.protocols.messages import VERSION
     from cohesive.viewer.recording import versions
 
+    fleet = options.fleet
     info = {
         "cohesive": {
             "fleet": fleet,
             "key": keys.whole_fleet(fleet),
+            "link": f"mTLS as {options.tls.name}" if options.tls else "plain",
             "protocol version": str(VERSION),
             "started": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
             **{f"{name} version": version for name, version in versions().items()},
