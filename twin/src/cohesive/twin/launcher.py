@@ -439,7 +439,7 @@ class Launcher:
             self.children.append(Child(robot_id, argv, logs))
         self.progress(f"starting {len(plan.agents)} agents")
         self._wait(self._agents_up, "the agents' liveliness tokens", STARTUP_TIMEOUT)
-        twin_duration = plan.duration + (WARMUP + VERDICT_WAIT if realtime else 0.0)
+        twin_duration = plan.duration + (VERDICT_WAIT if realtime else 0.0)  # from the goal
         twin_argv = _command_argv("twin", plan, self._network)
         twin_argv += ["--agents", ",".join(plan.agents) or "none", "--duration", str(twin_duration)]
         twin_argv += ["--hardware", ",".join(plan.hardware) or "none"]

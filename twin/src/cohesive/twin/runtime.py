@@ -314,14 +314,19 @@ class Twin:
             return
 
     def run_realtime(self) -> None:
-        """Tick the virtual robots every δt with absolute deadlines until the steps are done."""
+        """Tick the virtual robots every δt with absolute deadlines until the steps are done;
+        they count from the trial's opening goal (``opened``), however late it comes."""
         dt = self.scenario.dt
         start = self.clock.now()
-        for index in range(self.steps + 1):
+        last = self.steps if self.opened else None
+        index = 0
+        while last is None or index <= last:
             self.clock.sleep_until(start + index * dt)
             if self.finished.is_set():
                 return
             self.handle_commands()
+            if last is None and self.opened:
+                last = index + self.steps
             self.check_presence()
             now = self.clock.now()
             positions = self.positions_at(now)
@@ -333,6 +338,7 @@ class Twin:
             self._publish(index, now - start, positions, forces)
             if self.robots_running:
                 self.source.advance()
+            index += 1
 
     def answer_sensing(self, query: Any) -> None:
         """Answer one soft robot's force reading (called on the sense queryable's thread)."""

@@ -45,7 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "none",
     )
     add_trial_arguments(parser)
-    add_duration_argument(parser, "trial length")
+    add_duration_argument(parser, "trial length", "; with --opening-goal, from that goal")
     parser.add_argument(
         "--timeout",
         type=positive,
