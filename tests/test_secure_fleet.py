@@ -185,13 +185,14 @@ def _attack(table: FleetKeys, endpoint: str, until: subprocess.Popen[str]) -> in
         while until.poll() is None and rounds < 200:
             rounds += 1
             for robot in table.robots:
-                observer.put(keys.robot_state(fleet, robot), forged)
-                observer.put(keys.robot_health(fleet, robot), b"forged")
+                for leaf in ("state", "health", "command", "alive"):
+                    observer.put(keys.robot(fleet, robot, leaf), forged)
+                observer.put(keys.twin_sense(fleet, robot), forged)
                 observer.get(keys.robot_command(fleet, robot), payload=stop, timeout=0.2)
                 request = encode(SenseRequest(robot=robot, position=(0.0, 0.0, 0.0)))
                 observer.get(keys.twin_sense(fleet, robot), payload=request, timeout=0.2)
-            for kind in ("tick", "snapshot", "status"):
-                observer.put(keys.twin(fleet, kind), b"forged")
+            for leaf in ("tick", "snapshot", "status", "command", "alive"):
+                observer.put(keys.twin(fleet, leaf), b"forged")
             observer.get(keys.twin(fleet, "command"), payload=stop, timeout=0.2)
             r2.put(keys.robot_state(fleet, "r1"), forged)
         for entity in held:
