@@ -1,7 +1,8 @@
 """A secured fleet, with real processes and real mTLS on loopback: ``cohesive up --secure``
 computes what the simulator does (lockstep to 1e-9, real time within 5 %) and records as an
 observer; the viewer follows it as an observer; clients the router refuses (no certificate,
-another fleet's CA, an expired certificate) each get the reason in one line; an observer cannot
+another fleet's CA, an expired certificate, a host its certificate does not name) each get the
+reason in one line; an observer cannot
 command the fleet, and nothing the observer or another robot sends during a trial changes it.
 
 The key folders come from ``cohesive keys init``; the expired certificate is issued by the
@@ -109,12 +110,15 @@ def test_a_secured_realtime_trial_tracks_the_simulator(fleet_keys: Path) -> None
         ("no certificate", "the router requires a client certificate"),
         ("another fleet's CA", "the router's certificate is not from this CA"),
         ("an expired certificate", "this certificate has expired"),
+        ("the wrong host", "the router's certificate does not name 127.0.0.2"),
     ],
 )
 def test_a_refused_client_is_told_why_in_one_line(
     client: str, reason: str, fleet_keys: Path, tmp_path: Path
 ) -> None:
     endpoint = tls_endpoint()
+    if client == "the wrong host":  # also loopback, but not named by the router's certificate
+        endpoint = endpoint.replace("127.0.0.1", "127.0.0.2")
     router = subprocess.Popen(
         [sys.executable, "-m", "cohesive.cli", "router", "--secure", str(fleet_keys), "--listen",
          endpoint],
@@ -130,8 +134,10 @@ def test_a_refused_client_is_told_why_in_one_line(
             flags = ["--zenoh-config", str(config)]
         elif client == "another fleet's CA":
             flags = ["--secure", str(_key_folder(tmp_path / "other"))]
-        else:
+        elif client == "an expired certificate":
             flags = ["--secure", str(fleet_keys), "--identity", "lapsed"]
+        else:
+            flags = ["--secure", str(fleet_keys)]
         refused = _run("stop", "--connect", endpoint, *flags, timeout=60)
     finally:
         router.terminate()
