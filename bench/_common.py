@@ -54,11 +54,12 @@ def stable_law(network: Network, dt: float) -> Law:
     return Law(kind="dsr", alpha=ALPHA, beta=beta)
 
 
-def free_endpoint() -> str:
-    """A tcp/127.0.0.1 endpoint on a port nothing listens on now."""
+def free_endpoint(protocol: str = "tcp") -> str:
+    """A ``protocol``/127.0.0.1 endpoint (tcp, or tls for a secured fleet) on a TCP port
+    nothing listens on now."""
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{probe.getsockname()[1]}"
+        return f"{protocol}/127.0.0.1:{probe.getsockname()[1]}"
 
 
 def guarded_main(

@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import subprocess
 import sys
 import tempfile
@@ -56,6 +57,8 @@ PING_TIMEOUT = 120.0
 """Seconds a baseline run may take before it is abandoned."""
 GRACE = 5.0
 """Seconds a child gets after SIGTERM before SIGKILL."""
+CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
+"""Units of /proc's CPU times per second."""
 AIM = {4: 1000.0}
 """The aim [steps/s] per agent count."""
 
@@ -72,6 +75,9 @@ class Trial:
     metrics over every snapshot)."""
     startup_s: float
     """``run()`` called to the launcher's "running" report: processes up, goal and start sent."""
+    cpu_s: float
+    """CPU time (user + system, every thread) of the agents, the twin and this process (the
+    router and the launcher) over the stepping window; nan where /proc cannot say."""
 
 
 @dataclass(frozen=True)
@@ -157,15 +163,32 @@ def scenario_file(agents: int, folder: Path) -> Path:
     return path
 
 
+def cpu_seconds(pids: Sequence[int]) -> float:
+    """CPU time [s] (user + system, every thread) used so far by this process and by ``pids``
+    (from /proc, so a child must not be reaped yet); nan when one cannot be read."""
+    total = time.process_time()
+    for pid in pids:
+        try:
+            stat = Path(f"/proc/{pid}/stat").read_text(encoding="ascii")
+        except OSError:
+            return math.nan
+        fields = stat.rsplit(")", 1)[1].split()  # after the command name, which may hold spaces
+        total += (int(fields[11]) + int(fields[12])) / CLOCK_TICKS  # utime, stime
+    return total
+
+
 class TimedLauncher(Launcher):
     """A Launcher that notes when the twin reports "running" and "done", and its own
-    "running" progress report [time.perf_counter s]."""
+    "running" progress report [time.perf_counter s], and the CPU time of the trial's
+    processes at both statuses [s]."""
 
     def __init__(self, plan: Plan, options: NetworkOptions) -> None:
         super().__init__(plan, options, self._note_progress)
         self.reported_running: float | None = None
         self.twin_running: float | None = None
         self.twin_done: float | None = None
+        self.cpu_running = math.nan
+        self.cpu_done = math.nan
         self._times = threading.Lock()
 
     def _note_progress(self, text: str) -> None:
@@ -182,12 +205,15 @@ class TimedLauncher(Launcher):
         with self._times:
             if phase == "running" and self.twin_running is None:
                 self.twin_running = now
+                self.cpu_running = cpu_seconds([c.process.pid for c in self.children])
             elif phase == "done" and self.twin_done is None:
                 self.twin_done = now
+                self.cpu_done = cpu_seconds([c.process.pid for c in self.children])
 
 
-def trial(path: Path, steps: int) -> Trial:
-    """One lockstep trial of ``steps`` steps with every robot of ``path`` as an agent process."""
+def trial(path: Path, steps: int, options: NetworkOptions | None = None) -> Trial:
+    """One lockstep trial of ``steps`` steps with every robot of ``path`` as an agent process,
+    the router here with ``options`` (default: plain links on a free loopback port)."""
     scenario, _ = load_network(path)
     plan = Plan(
         scenario_path=str(path),
@@ -197,7 +223,7 @@ def trial(path: Path, steps: int) -> Trial:
         law=scenario.law.kind,
         duration=steps * scenario.dt,
     )
-    launcher = TimedLauncher(plan, NetworkOptions(listen=(free_endpoint(),)))
+    launcher = TimedLauncher(plan, options or NetworkOptions(listen=(free_endpoint(),)))
     try:
         called = time.perf_counter()
         metrics = launcher.run()
@@ -209,7 +235,8 @@ def trial(path: Path, steps: int) -> Trial:
     reported = launcher.reported_running
     if start is None or stop is None or reported is None or done != steps:
         raise RuntimeError(f"{path.name}: the trial ran {done} of {steps} steps or lost its status")
-    return Trial(done, stop - start, ended - reported, reported - called)
+    cpu_s = launcher.cpu_done - launcher.cpu_running
+    return Trial(done, stop - start, ended - reported, reported - called, cpu_s)
 
 
 def end_child(child: subprocess.Popen[Any]) -> None:

@@ -307,10 +307,17 @@ class HealthLauncher(Launcher):
         return [h for at, h in reports if since < at < since + SETTLE]
 
 
-def trial(duration: float, loops: int) -> tuple[Trial, Summary | None, Summary | None]:
+def trial(
+    duration: float,
+    loops: int,
+    options: NetworkOptions | None = None,
+    rt_priority: int | None = None,
+) -> tuple[Trial, Summary | None, Summary | None]:
     """One real-time trial of paper.toml with every robot an agent process, and ``loops`` bare
     loops in child processes alongside it: their summaries over the same steady stepping phase
-    and over the start of stepping."""
+    and over the start of stepping. The router runs here with ``options`` (default: plain
+    links on a free loopback port); ``rt_priority``: the trial's SCHED_FIFO priority, None for
+    the normal scheduler."""
     scenario, _ = load_network(PAPER)
     plan = Plan(
         scenario_path=str(PAPER),
@@ -319,8 +326,9 @@ def trial(duration: float, loops: int) -> tuple[Trial, Summary | None, Summary |
         clock="realtime",
         law=scenario.law.kind,
         duration=duration,
+        rt_priority=rt_priority,
     )
-    launcher = HealthLauncher(plan, NetworkOptions(listen=(free_endpoint(),)))
+    launcher = HealthLauncher(plan, options or NetworkOptions(listen=(free_endpoint(),)))
     children: list[subprocess.Popen[str]] = []
     runs: list[Any] = []
     try:
