@@ -4,7 +4,8 @@
 from the subscriber callback (the least work an answer can take). ``ping`` sends one sample,
 waits for its echo (callback → queue, as the twin waits for robot states), and repeats; it
 prints one JSON line: round trips per second of each timed batch and RTT percentiles [µs].
-``spin`` keeps one core busy (no Zenoh) until SIGTERM/SIGINT or ``ECHO_LIFETIME``.
+``spin`` keeps one core busy (no Zenoh) until SIGTERM/SIGINT or ``ECHO_LIFETIME``. With
+``--secure DIR`` the Zenoh roles connect over mTLS as ``--identity`` of that key folder.
 
 Both Zenoh roles close their session on every exit path; SIGTERM and SIGINT end them cleanly.
 """
@@ -56,10 +57,10 @@ def _close(session: zenoh.Session, entities: list[Any]) -> None:
     session.close()  # type: ignore[no-untyped-call]
 
 
-def echo(endpoint: str, prefix: str) -> int:
+def echo(options: NetworkOptions, prefix: str) -> int:
     """Answer pings until SIGTERM/SIGINT (or ``ECHO_LIFETIME``)."""
     stop = _stop_event()
-    session = open_session(NetworkOptions(connect=(endpoint,)), "client")
+    session = open_session(options, "client")
     entities: list[Any] = []
     try:
         pong = session.declare_publisher(f"{prefix}/pong")
@@ -88,10 +89,10 @@ def _percentile(sorted_values: list[float], q: float) -> float:
     return sorted_values[index]
 
 
-def ping(endpoint: str, prefix: str, count: int, batches: int) -> int:
+def ping(options: NetworkOptions, prefix: str, count: int, batches: int) -> int:
     """Time ``batches`` batches of ``count`` round trips; print the JSON report."""
     stop = _stop_event()
-    session = open_session(NetworkOptions(connect=(endpoint,)), "client")
+    session = open_session(options, "client")
     replies: queue.SimpleQueue[bytes] = queue.SimpleQueue()
     entities: list[Any] = []
     try:
@@ -164,14 +165,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--prefix", default="bench/pingpong", help="key prefix")
     ap.add_argument("--count", type=int, default=2000, help="round trips per batch (ping)")
     ap.add_argument("--batches", type=int, default=3, help="timed batches (ping)")
+    ap.add_argument("--secure", metavar="DIR", help="mTLS with this key folder (echo, ping)")
+    ap.add_argument("--identity", default="operator", help="whose keys with --secure")
     args = ap.parse_args(argv)
     if args.role == "spin":
         return spin()
     if args.connect is None:
         ap.error(f"{args.role} needs --connect")
+    options = NetworkOptions(connect=(args.connect,))
+    if args.secure:
+        options = NetworkOptions(secure=args.secure).joining(args.connect, args.identity)
     if args.role == "echo":
-        return echo(args.connect, args.prefix)
-    return ping(args.connect, args.prefix, args.count, args.batches)
+        return echo(options, args.prefix)
+    return ping(options, args.prefix, args.count, args.batches)
 
 
 if __name__ == "__main__":

@@ -36,6 +36,7 @@ import msgspec
 import zenoh
 from _common import free_endpoint, guarded_main, machine
 
+from cohesive.protocols.credentials import FleetKeys
 from cohesive.protocols.messages import MessageError, TwinStatus, decode
 from cohesive.protocols.scenario import Law, Scenario, parse_scenario
 from cohesive.protocols.session import NetworkOptions, open_session
@@ -250,11 +251,22 @@ def end_child(child: subprocess.Popen[Any]) -> None:
             child.wait()
 
 
-def ping_pong(count: int, busy_core: bool) -> PingPong:
+def _as(keys: FleetKeys | None, identity: str) -> list[str]:
+    """The flags that make an ``_echo.py`` child ``identity`` of ``keys``; none without."""
+    return [] if keys is None else ["--secure", str(keys.folder), "--identity", identity]
+
+
+def ping_pong(count: int, busy_core: bool, keys: FleetKeys | None = None) -> PingPong:
     """Raw round trips between two client processes through a router hosted here; with one core
-    kept busy by a spinning child process when ``busy_core``."""
-    endpoint = free_endpoint()
-    session = open_session(NetworkOptions(listen=(endpoint,)), "router")
+    kept busy by a spinning child process when ``busy_core``. With ``keys``, every link is mTLS
+    (the router as ``router``, the children as ``operator`` and ``observer``) and the router
+    enforces no ACL: the cost of the TLS links alone."""
+    options = NetworkOptions(listen=(free_endpoint(),))
+    if keys is not None:
+        tls = keys.identity("router")
+        options = NetworkOptions(listen=(free_endpoint("tls"),), tls=tls, secure=str(keys.folder))
+    endpoint = options.listen[0]
+    session = open_session(options, "router")
     children: list[subprocess.Popen[Any]] = []
     try:
         base = [sys.executable, str(ECHO)]
@@ -263,13 +275,14 @@ def ping_pong(count: int, busy_core: bool) -> PingPong:
             children.append(subprocess.Popen([*base, "spin"], stdin=subprocess.DEVNULL))
         children.append(
             subprocess.Popen(
-                [*base, "echo", "--connect", endpoint],
+                [*base, "echo", "--connect", endpoint, *_as(keys, "observer")],
                 stdin=subprocess.DEVNULL,
                 stdout=subprocess.DEVNULL,
             )
         )
+        pinger_as = _as(keys, "operator")
         pinger = subprocess.Popen(
-            [*base, "ping", "--connect", endpoint, "--count", str(count), *batches],
+            [*base, "ping", "--connect", endpoint, "--count", str(count), *batches, *pinger_as],
             stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE,
             text=True,

@@ -9,7 +9,9 @@ Lockstep trials (bench/lockstep.py's, timed over the stepping window, twin "runn
 run in rounds of one of each, back to back, the order swapped every round, so that both see
 the same load. The figure is the median over the rounds of secured ÷ unsecured steps/s, with
 their range as its spread. Beside it, the same ratio of the CPU time all the trial's processes
-spend per step, which the machine's other load moves far less than steps/s. Real-time trials
+spend per step, which the machine's other load moves far less than steps/s, and the same ratio
+of bench/lockstep.py's raw ping-pong between two clients through a router here (one core kept
+busy), plain against mTLS without an ACL: what the TLS links alone cost. Real-time trials
 (bench/realtime.py's, without bare loops) alternate likewise; their sensing age and loop jitter
 p99 come from the agents' Health reports over the steady stepping phase.
 """
@@ -134,6 +136,20 @@ def cpu_ms_per_step(trial: lockstep.Trial) -> float:
     return 1e3 * trial.cpu_s / trial.steps
 
 
+def pingpong_figures(
+    plain: Sequence[lockstep.PingPong], tls: Sequence[lockstep.PingPong]
+) -> dict[str, Any]:
+    """Each mode's raw ping-pong round trips/s, and the ratio TLS ÷ plain per round and its
+    median."""
+    rates = {"unsecured": [p.rate for p in plain], "secured": [p.rate for p in tls]}
+    rounds = [s / p for p, s in zip(rates["unsecured"], rates["secured"], strict=True)]
+    return {
+        "round_trips_per_s": rates,
+        "ratio": statistics.median(rounds),
+        "ratio_per_round": rounds,
+    }
+
+
 def lockstep_figures(
     plain: Sequence[lockstep.Trial], secured: Sequence[lockstep.Trial]
 ) -> dict[str, Any]:
@@ -179,8 +195,8 @@ def ratio(value: float, base: float) -> float:
 # --- the report -------------------------------------------------------------------------
 
 
-def format_lockstep(figures: dict[str, Any], steps: int) -> list[str]:
-    """The lockstep table and verdict."""
+def format_lockstep(figures: dict[str, Any], pings: dict[str, Any], steps: int) -> list[str]:
+    """The lockstep table, the ping-pong baseline and the verdict."""
     rounds, cpu_rounds = figures["ratio_per_round"], figures["cpu_ratio_per_round"]
     lines = [
         f"lockstep, {steps} steps per trial, {len(rounds)} round{'s' * (len(rounds) > 1)} "
@@ -202,6 +218,11 @@ def format_lockstep(figures: dict[str, Any], steps: int) -> list[str]:
         f"{figures['ratio_of_fastest']:.3f}",
         f"secured ÷ unsecured CPU per step: {figures['cpu_ratio']:.3f} (median of the rounds; "
         f"{min(cpu_rounds):.3f}–{max(cpu_rounds):.3f})",
+        f"raw ping-pong, one core kept busy: unsecured "
+        f"{statistics.median(pings['round_trips_per_s']['unsecured']):.0f}, mTLS "
+        f"{statistics.median(pings['round_trips_per_s']['secured']):.0f} round trips/s (medians)",
+        f"mTLS ÷ unsecured ping-pong: {pings['ratio']:.3f} (median of the rounds; "
+        f"{min(pings['ratio_per_round']):.3f}–{max(pings['ratio_per_round']):.3f})",
         f"aim ≥ {AIM:g} of the unsecured steps/s: {met}",
     ]
     return lines
@@ -259,7 +280,15 @@ def parser() -> argparse.ArgumentParser:
         "--repeats",
         type=int,
         default=5,
-        help="lockstep rounds, each one unsecured and one secured trial (default: 5)",
+        help="lockstep rounds, each one unsecured and one secured trial and a raw ping-pong "
+        "of each (default: 5)",
+    )
+    ap.add_argument(
+        "--round-trips",
+        type=int,
+        default=1000,
+        help=f"raw ping-pong round trips per batch, {lockstep.PING_BATCHES} batches per "
+        "ping-pong (default: 1000)",
     )
     ap.add_argument(
         "--duration",
@@ -289,8 +318,8 @@ def parser() -> argparse.ArgumentParser:
 def check(args: argparse.Namespace) -> None:
     """Exit 2 with a usage line for values out of range."""
     least = realtime.SETTLE + 2 * HEALTH_PERIOD
-    if args.steps < 10 or args.repeats < 1 or args.rt_repeats < 1:
-        parser().error("--steps must be ≥ 10, --repeats and --rt-repeats ≥ 1")
+    if args.steps < 10 or args.round_trips < 10 or args.repeats < 1 or args.rt_repeats < 1:
+        parser().error("--steps and --round-trips must be ≥ 10, --repeats and --rt-repeats ≥ 1")
     if args.duration != 0 and not args.duration >= least:
         parser().error(
             f"--duration must be 0 or at least {least:g} s (the first {realtime.SETTLE:g} s "
@@ -307,14 +336,17 @@ def run(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="bench-secure-") as folder:
         keys = make_keys(Path(folder) / "keys")
-        plain, secured = alternating(
+        ping_plain, ping_tls, plain, secured = alternating(
             [
+                lambda: lockstep.ping_pong(args.round_trips, True),
+                lambda: lockstep.ping_pong(args.round_trips, True, keys),
                 lambda: lockstep.trial(PAPER, args.steps, network(None)),
                 lambda: lockstep.trial(PAPER, args.steps, network(keys)),
             ],
             args.repeats,
         )
         figures = lockstep_figures(plain, secured)
+        pings = pingpong_figures(ping_plain, ping_tls)
         every: dict[str, list[Realtime]] = {}
         if args.duration:
             every = dict(
@@ -339,6 +371,7 @@ def run(args: argparse.Namespace) -> int:
             "repeats": args.repeats,
             **info,
             "lockstep": figures,
+            "ping_pong": pings,
             "lockstep_trials": {
                 mode: [asdict(t) for t in trials]
                 for mode, trials in zip(MODES, (plain, secured), strict=True)
@@ -369,7 +402,7 @@ def run(args: argparse.Namespace) -> int:
         "4 agents + twin",
         f"python {info['python']}, zenoh {info['zenoh']}, {info['cpus']} cpus ({info['machine']})",
         "",
-        *format_lockstep(figures, args.steps),
+        *format_lockstep(figures, pings, args.steps),
     ]
     if best:
         lines += ["", *format_realtime(best, every, args.duration, rt_priority)]
