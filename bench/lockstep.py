@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import subprocess
 import sys
 import tempfile
@@ -35,6 +36,7 @@ import msgspec
 import zenoh
 from _common import free_endpoint, guarded_main, machine
 
+from cohesive.protocols.credentials import FleetKeys
 from cohesive.protocols.messages import MessageError, TwinStatus, decode
 from cohesive.protocols.scenario import Law, Scenario, parse_scenario
 from cohesive.protocols.session import NetworkOptions, open_session
@@ -56,6 +58,8 @@ PING_TIMEOUT = 120.0
 """Seconds a baseline run may take before it is abandoned."""
 GRACE = 5.0
 """Seconds a child gets after SIGTERM before SIGKILL."""
+CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
+"""Units of /proc's CPU times per second."""
 AIM = {4: 1000.0}
 """The aim [steps/s] per agent count."""
 
@@ -72,6 +76,9 @@ class Trial:
     metrics over every snapshot)."""
     startup_s: float
     """``run()`` called to the launcher's "running" report: processes up, goal and start sent."""
+    cpu_s: float
+    """CPU time (user + system, every thread) of the agents, the twin and this process (the
+    router and the launcher) over the stepping window; nan where /proc cannot say."""
 
 
 @dataclass(frozen=True)
@@ -157,15 +164,32 @@ def scenario_file(agents: int, folder: Path) -> Path:
     return path
 
 
+def cpu_seconds(pids: Sequence[int]) -> float:
+    """CPU time [s] (user + system, every thread) used so far by this process and by ``pids``
+    (from /proc, so a child must not be reaped yet); nan when one cannot be read."""
+    total = time.process_time()
+    for pid in pids:
+        try:
+            stat = Path(f"/proc/{pid}/stat").read_text(encoding="ascii")
+        except OSError:
+            return math.nan
+        fields = stat.rsplit(")", 1)[1].split()  # after the command name, which may hold spaces
+        total += (int(fields[11]) + int(fields[12])) / CLOCK_TICKS  # utime, stime
+    return total
+
+
 class TimedLauncher(Launcher):
     """A Launcher that notes when the twin reports "running" and "done", and its own
-    "running" progress report [time.perf_counter s]."""
+    "running" progress report [time.perf_counter s], and the CPU time of the trial's
+    processes at both statuses [s]."""
 
     def __init__(self, plan: Plan, options: NetworkOptions) -> None:
         super().__init__(plan, options, self._note_progress)
         self.reported_running: float | None = None
         self.twin_running: float | None = None
         self.twin_done: float | None = None
+        self.cpu_running = math.nan
+        self.cpu_done = math.nan
         self._times = threading.Lock()
 
     def _note_progress(self, text: str) -> None:
@@ -182,12 +206,15 @@ class TimedLauncher(Launcher):
         with self._times:
             if phase == "running" and self.twin_running is None:
                 self.twin_running = now
+                self.cpu_running = cpu_seconds([c.process.pid for c in self.children])
             elif phase == "done" and self.twin_done is None:
                 self.twin_done = now
+                self.cpu_done = cpu_seconds([c.process.pid for c in self.children])
 
 
-def trial(path: Path, steps: int) -> Trial:
-    """One lockstep trial of ``steps`` steps with every robot of ``path`` as an agent process."""
+def trial(path: Path, steps: int, options: NetworkOptions | None = None) -> Trial:
+    """One lockstep trial of ``steps`` steps with every robot of ``path`` as an agent process,
+    the router here with ``options`` (default: plain links on a free loopback port)."""
     scenario, _ = load_network(path)
     plan = Plan(
         scenario_path=str(path),
@@ -197,7 +224,7 @@ def trial(path: Path, steps: int) -> Trial:
         law=scenario.law.kind,
         duration=steps * scenario.dt,
     )
-    launcher = TimedLauncher(plan, NetworkOptions(listen=(free_endpoint(),)))
+    launcher = TimedLauncher(plan, options or NetworkOptions(listen=(free_endpoint(),)))
     try:
         called = time.perf_counter()
         metrics = launcher.run()
@@ -209,7 +236,8 @@ def trial(path: Path, steps: int) -> Trial:
     reported = launcher.reported_running
     if start is None or stop is None or reported is None or done != steps:
         raise RuntimeError(f"{path.name}: the trial ran {done} of {steps} steps or lost its status")
-    return Trial(done, stop - start, ended - reported, reported - called)
+    cpu_s = launcher.cpu_done - launcher.cpu_running
+    return Trial(done, stop - start, ended - reported, reported - called, cpu_s)
 
 
 def end_child(child: subprocess.Popen[Any]) -> None:
@@ -223,11 +251,22 @@ def end_child(child: subprocess.Popen[Any]) -> None:
             child.wait()
 
 
-def ping_pong(count: int, busy_core: bool) -> PingPong:
+def _as(keys: FleetKeys | None, identity: str) -> list[str]:
+    """The flags that make an ``_echo.py`` child ``identity`` of ``keys``; none without."""
+    return [] if keys is None else ["--secure", str(keys.folder), "--identity", identity]
+
+
+def ping_pong(count: int, busy_core: bool, keys: FleetKeys | None = None) -> PingPong:
     """Raw round trips between two client processes through a router hosted here; with one core
-    kept busy by a spinning child process when ``busy_core``."""
-    endpoint = free_endpoint()
-    session = open_session(NetworkOptions(listen=(endpoint,)), "router")
+    kept busy by a spinning child process when ``busy_core``. With ``keys``, every link is mTLS
+    (the router as ``router``, the children as ``operator`` and ``observer``) and the router
+    enforces no ACL: the cost of the TLS links alone."""
+    options = NetworkOptions(listen=(free_endpoint(),))
+    if keys is not None:
+        tls = keys.identity("router")
+        options = NetworkOptions(listen=(free_endpoint("tls"),), tls=tls, secure=str(keys.folder))
+    endpoint = options.listen[0]
+    session = open_session(options, "router")
     children: list[subprocess.Popen[Any]] = []
     try:
         base = [sys.executable, str(ECHO)]
@@ -236,13 +275,14 @@ def ping_pong(count: int, busy_core: bool) -> PingPong:
             children.append(subprocess.Popen([*base, "spin"], stdin=subprocess.DEVNULL))
         children.append(
             subprocess.Popen(
-                [*base, "echo", "--connect", endpoint],
+                [*base, "echo", "--connect", endpoint, *_as(keys, "observer")],
                 stdin=subprocess.DEVNULL,
                 stdout=subprocess.DEVNULL,
             )
         )
+        pinger_as = _as(keys, "operator")
         pinger = subprocess.Popen(
-            [*base, "ping", "--connect", endpoint, "--count", str(count), *batches],
+            [*base, "ping", "--connect", endpoint, "--count", str(count), *batches, *pinger_as],
             stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE,
             text=True,
