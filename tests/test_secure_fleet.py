@@ -148,6 +148,33 @@ def test_a_refused_client_is_told_why_in_one_line(
     assert lines[0].startswith(f"cohesive stop: error: --connect {endpoint}: refused: {reason}")
 
 
+def test_an_operators_goal_and_stop_reach_every_robot_of_a_secured_trial(fleet_keys: Path) -> None:
+    endpoint = tls_endpoint()
+    secure = ["--secure", str(fleet_keys), "--connect", endpoint]
+    up = subprocess.Popen(
+        [sys.executable, "-m", "cohesive.cli", "up", str(PAPER), "--secure", str(fleet_keys),
+         "--duration", "600", "--listen", endpoint],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        for _ in range(40):  # bounded: until the trial has started and its own goal is out
+            goal = _run("goal", "0", "0.2", "0", *secure)
+            if goal.returncode == 0:
+                break
+        assert goal.stdout.splitlines() == [
+            f"{r}: accepted" for r in ("r1", "r2", "r3", "r4", "twin")
+        ]
+        stopped = _run("stop", *secure)
+        assert stopped.returncode == 0, stopped.stdout + stopped.stderr
+        _, err = up.communicate(timeout=60)
+    finally:
+        if up.poll() is None:
+            up.kill()
+            up.communicate()
+    assert up.returncode == 4, err  # ended by the operator's stop
+    assert "stopped by operator" in err
+
+
 def test_an_observer_cannot_command_the_fleet(fleet_keys: Path) -> None:
     refused = _run("stop", "--secure", str(fleet_keys), "--identity", "observer")
     assert refused.returncode == 2
