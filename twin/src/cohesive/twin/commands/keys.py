@@ -22,7 +22,7 @@ import ipaddress
 import re
 from typing import TextIO
 
-from cohesive.cli.flags import folder_to_fill
+from cohesive.cli.flags import folder_to_fill, whole
 from cohesive.protocols.endpoints import DEFAULT_HOSTS
 
 DEFAULT_DAYS = 365
@@ -32,24 +32,9 @@ _DNS = re.compile(rf"^(?=.{{1,253}}$){_LABEL}(\.{_LABEL})*$")
 
 def days(value: str) -> int:
     """A whole number of days ≥ 1."""
-    try:
-        number = int(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{value!r} is not a whole number of days") from None
-    if number < 1:
+    if whole(value) < 1:
         raise argparse.ArgumentTypeError(f"{value!r}: allowed is a whole number of days ≥ 1")
-    return number
-
-
-def count(value: str) -> int:
-    """A whole number ≥ 0 of operators or observers."""
-    try:
-        number = int(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{value!r} is not a whole number") from None
-    if number < 0:
-        raise argparse.ArgumentTypeError(f"{value!r}: allowed is a whole number ≥ 0")
-    return number
+    return int(value)
 
 
 def host(value: str) -> str:
@@ -80,10 +65,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="scenario file (TOML); each of its robots gets an identity named by its id",
     )
     init.add_argument(
-        "--operators", type=count, default=1, metavar="N", help="operator identities (default: 1)"
+        "--operators", type=whole, default=1, metavar="N", help="operator identities (default: 1)"
     )
     init.add_argument(
-        "--observers", type=count, default=1, metavar="N", help="observer identities (default: 1)"
+        "--observers", type=whole, default=1, metavar="N", help="observer identities (default: 1)"
     )
     init.add_argument(
         "--host",
