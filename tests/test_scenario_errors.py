@@ -36,6 +36,14 @@ BROKEN = {
         "unknown robot 'r9'",
     ),
     "duplicate ids": (_edit('id = "r3"', 'id = "r2"'), "robots[2].id", "duplicate id 'r2'"),
+    **{
+        f"the reserved id {name}": (
+            _edit('id = "r3"', f'id = "{name}"').replace('"r3"', f'"{name}"'),
+            "robots[2].id",
+            f"{name!r} is reserved",
+        )
+        for name in ("twin", "all", "none", "ca", "operator-2", "observer")
+    },
     "negative stiffness": (
         _edit("stiffness = 5.0                # k̂_{1,2}", "stiffness = -5.0  #"),
         "springs[0].stiffness",

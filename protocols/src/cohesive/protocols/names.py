@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from typing import Annotated
 
 import msgspec
@@ -11,3 +12,15 @@ KEY_NAME = r"^[A-Za-z0-9_-]{1,64}$"
 
 RobotId = Annotated[str, msgspec.Meta(pattern=KEY_NAME)]
 """A robot's id, as the scenario names it and every message carries it."""
+
+RESERVED = re.compile(r"^(twin|router|ca|all|none|(operator|observer)(-\d+)?)$")
+"""Names a robot may not have: the twin's and the router's (keys, replies and identities), the
+fleet's CA files, the words of ``--agents all|none``, and the operators' and observers'
+identities (``cohesive keys``)."""
+
+
+def reserved_problem(robot_id: str) -> str:
+    """Why ``robot_id`` cannot name a robot, or "" when it can."""
+    if RESERVED.match(robot_id):
+        return f"{robot_id!r} is reserved (twin, router, ca, all, none, operator…, observer…)"
+    return ""

@@ -21,7 +21,7 @@ import msgspec
 from cohesive.protocols.config_file import ConfigError as ScenarioError
 from cohesive.protocols.config_file import parse_config, read_config
 from cohesive.protocols.hardware import Hardware
-from cohesive.protocols.names import RobotId
+from cohesive.protocols.names import RobotId, reserved_problem
 
 Positive = Annotated[float, msgspec.Meta(gt=0.0)]
 Vector3 = tuple[float, float, float]
@@ -210,6 +210,8 @@ def _check_graph(scenario: Scenario, source: str) -> None:
     """Unique ids, springs between known distinct robots, and every robot reached by a leader."""
     index_of: dict[str, int] = {}
     for index, robot in enumerate(scenario.robots):
+        if reserved := reserved_problem(robot.id):
+            raise ScenarioError(source, f"robots[{index}].id", f"{reserved}; choose another id")
         if robot.id in index_of:
             raise ScenarioError(
                 source,
