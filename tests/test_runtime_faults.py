@@ -1,6 +1,7 @@
 """Faults in distributed trials: a killed or frozen agent ends the trial cleanly, naming the
-robot; malformed messages on every subscribed key are dropped and counted, never reaching the
-law. Every test waits on readiness signals from the network and uses free ports."""
+robot; a launcher killed with SIGKILL leaves no process of its trial behind; malformed messages
+on every subscribed key are dropped and counted, never reaching the law. Every test waits on
+readiness signals from the network and uses free ports."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import json
 import math
 import os
 import queue
+import shutil
 import signal
 import subprocess
 import sys
@@ -21,6 +23,7 @@ import msgspec
 import pytest
 import zenoh
 
+from cohesive.agent.process import PARENT_FD
 from cohesive.protocols import keys
 from cohesive.protocols.messages import (
     Command,
@@ -35,6 +38,8 @@ from cohesive.protocols.session import NetworkOptions, open_session
 from tests.runtime import free_endpoint
 
 PAPER = "scenarios/paper.toml"
+ORPHANS_WITHIN = 2.0
+"""Seconds after a launcher's SIGKILL within which no process of its trial may be left."""
 pytestmark = pytest.mark.slow
 
 
@@ -152,6 +157,91 @@ def test_lost_agent_ends_the_trial_naming_the_robot(sig: int, notice_within: flo
     assert "Traceback" not in err
     assert out == ""
     assert _processes_of(fleet) == []
+
+
+def _running(pid: int) -> bool:
+    """Whether ``pid`` exists and is not a zombie (an orphan's zombie waits for init)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+def _trial_processes(launcher: int, fleet: str) -> dict[int, str]:
+    """PID → subcommand of each process of a trial but its launcher: the launcher's children
+    (the emulator's command line names no fleet) and every process naming the fleet."""
+    found = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == launcher:
+            continue
+        try:
+            parent = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            argv = (entry / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if parent == launcher or fleet.encode() in argv:
+            found[int(entry.name)] = argv[argv.index(b"cohesive.cli") + 1].decode()
+    return found
+
+
+@pytest.mark.parametrize(
+    ("flags", "helper"),
+    [
+        (["--emulate", "all", "--clock", "realtime"], "emulate"),
+        (["--clock", "lockstep", "--record"], "record"),
+    ],
+    ids=["realtime-emulated", "lockstep-recorded"],
+)
+def test_a_launcher_killed_takes_its_whole_trial_with_it(
+    flags: list[str], helper: str, tmp_path: Path
+) -> None:
+    endpoint, fleet = free_endpoint(), f"orphans-{helper}-{os.getpid()}"
+    flags = [*flags, str(tmp_path / "trial.mcap")] if helper == "record" else flags
+    launcher = _up(endpoint, fleet, *flags, "--duration", "600")
+    trial: dict[int, str] = {}
+    logs: Path | None = None
+    try:
+        with _client(endpoint, launcher) as session:
+            _wait_steps(session, fleet, 30, timeout=60.0)
+        trial = _trial_processes(launcher.pid, fleet)
+        logs = Path(os.readlink(f"/proc/{min(trial)}/fd/1")).parent  # the launcher's log folder
+        launcher.kill()
+        launcher.communicate(timeout=10.0)
+        killed = time.monotonic()
+        left = list(trial)
+        while left and time.monotonic() - killed < ORPHANS_WITHIN:
+            time.sleep(0.02)  # polling /proc, bounded by ORPHANS_WITHIN
+            left = [pid for pid in left if _running(pid)]
+        said = {log.stem: log.read_text(encoding="utf-8") for log in logs.glob("*.log")}
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.communicate()
+        for pid in trial:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+        if logs is not None:
+            shutil.rmtree(logs)  # the launcher had no exit path to remove it
+    assert sorted(trial.values()) == sorted(["agent"] * 4 + [helper, "twin"])
+    assert [trial[pid] for pid in left] == [], f"left {ORPHANS_WITHIN:g} s after the SIGKILL"
+    assert len(said) == len(trial)
+    for name, text in said.items():  # each ended by its own SIGTERM path, not given up on
+        assert "its launcher is gone; stopping" in text, name
+        assert "shutting down took over" not in text, name
+
+
+def test_a_lifeline_variable_that_names_no_pipe_is_one_line(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from cohesive.cli import main
+
+    monkeypatch.setenv(PARENT_FD, "7x")
+    assert main(["design", PAPER, "--settling-time", "10"]) == 2
+    assert capsys.readouterr().err == (
+        f"cohesive design: error: {PARENT_FD}='7x': allowed is a launcher's pipe descriptor; "
+        "unset it\n"
+    )
 
 
 def _malformed(kind: type[msgspec.Struct], valid: msgspec.Struct) -> list[bytes]:

@@ -1,15 +1,41 @@
 """Run a loop inside a process: SIGTERM and SIGINT end it cleanly, and the Zenoh session is
-closed on every exit path (a callback left declared would keep the process from exiting)."""
+closed on every exit path (a callback left declared would keep the process from exiting).
+
+A process that a launcher starts ends with the launcher, however the launcher dies (SIGKILL
+too). The launcher holds the write end of one pipe (its lifeline) for its whole life and hands
+the read end to each child (``lifeline_popen``), naming it in PARENT_FD. The child's
+``end_with_parent`` watches it: the kernel closes the write end when the launcher dies, the read
+gets EOF, and the child signals itself SIGTERM, so it ends by its own SIGTERM path (an agent
+stops its robot, every command closes its Zenoh session). A pipe rather than Linux's
+PR_SET_PDEATHSIG: that needs prctl in the child before it runs, through subprocess's
+``preexec_fn``, which is unsafe in a parent whose Zenoh threads are running, and it fires when
+the launching *thread* ends, not the process; the pipe needs neither and is plain POSIX.
+A command started by a user has no PARENT_FD and behaves as before.
+"""
 
 from __future__ import annotations
 
 import os
 import signal
+import stat
 import sys
 import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from types import FrameType
+from typing import Any
+
+from cohesive.protocols.errors import UserError
+
+PARENT_FD = "COHESIVE_PARENT_FD"
+"""Environment variable: the descriptor of the read end of the launcher's lifeline."""
+ORPHAN_GRACE = 1.5
+"""Seconds a child whose launcher is gone gets to end by its SIGTERM path before it exits
+without cleanup: the whole trial is gone within 2 s."""
+
+_lifeline: tuple[int, int] | None = None
+"""This process's (read end, write end), once it has started a child; never closed."""
+_lifeline_lock = threading.Lock()
 
 
 @contextmanager
@@ -52,3 +78,44 @@ def give_up_after(limit: float, name: str) -> threading.Timer:
     timer.daemon = True
     timer.start()
     return timer
+
+
+def lifeline_popen() -> dict[str, Any]:
+    """Keyword arguments for ``subprocess.Popen``/``run`` that make the child end with this
+    process (any thread may call it). The write end never leaves this process: its descriptors
+    are not inheritable, and ``pass_fds`` passes only the read end."""
+    global _lifeline
+    with _lifeline_lock:
+        if _lifeline is None:
+            _lifeline = os.pipe()
+        read_end = _lifeline[0]
+    return {"pass_fds": (read_end,), "env": {**os.environ, PARENT_FD: str(read_end)}}
+
+
+def end_with_parent(name: str) -> None:
+    """If a launcher started this process (PARENT_FD set), watch its lifeline from a daemon
+    thread: at EOF say so on stderr, send the main thread SIGTERM and exit after ORPHAN_GRACE
+    [s] at the latest. PARENT_FD is removed from the environment, so this process's own children
+    do not inherit it. UserError when it names no pipe."""
+    value = os.environ.pop(PARENT_FD, None)
+    if value is None:
+        return
+    try:
+        fd = int(value)
+        is_pipe = stat.S_ISFIFO(os.fstat(fd).st_mode)
+    except (ValueError, OSError):
+        is_pipe = False
+    if not is_pipe:
+        raise UserError(f"{PARENT_FD}={value!r}: allowed is a launcher's pipe descriptor; unset it")
+    threading.Thread(target=_watch, args=(fd, name), name="lifeline", daemon=True).start()
+
+
+def _watch(fd: int, name: str) -> None:
+    """Block until the lifeline's EOF (the launcher never writes to it), then end the process."""
+    while os.read(fd, 1):
+        pass
+    print(f"{name}: its launcher is gone; stopping", file=sys.stderr, flush=True)
+    give_up_after(ORPHAN_GRACE, name)
+    main = threading.main_thread().ident
+    assert main is not None  # the main thread has started: this thread was started from it
+    signal.pthread_kill(main, signal.SIGTERM)

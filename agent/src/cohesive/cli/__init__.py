@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from types import ModuleType
 from typing import NoReturn
 
+from cohesive.agent.process import end_with_parent
 from cohesive.protocols.errors import UserError
 
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -86,6 +87,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser, modules = build_parser()
     args = parser.parse_args(argv)
     try:
+        end_with_parent(f"cohesive {args.command}")
         return int(modules[args.command].run(args, sys.stdout))
     except UserError as exc:
         print(f"cohesive {args.command}: error: {exc}", file=sys.stderr)

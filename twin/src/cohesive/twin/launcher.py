@@ -5,6 +5,8 @@ the trial's metrics from the snapshots it observed.
 
 Children are started with ``subprocess`` (never fork after a Zenoh session is open), each with
 its own log file; every exit path ends them: SIGTERM first, SIGKILL after a grace period.
+Each child holds the launcher's lifeline (``cohesive.agent.process``), so a launcher that dies
+without an exit path, by SIGKILL, still takes its children with it.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from typing import Any, Literal, TypeVar
 import numpy as np
 import zenoh
 
+from cohesive.agent.process import lifeline_popen
 from cohesive.agent.scheduling import rt_priority_argv, rt_priority_for_new_threads
 from cohesive.agent.validation import STOPPED
 from cohesive.protocols import keys
@@ -152,14 +155,18 @@ class Plan:
 
 
 class Child:
-    """A child process with its log file."""
+    """A child process with its log file; it ends with this process (``lifeline_popen``)."""
 
     def __init__(self, name: str, argv: list[str], logs: Path) -> None:
         self.name = name
         self.log = logs / f"{name}.log"
         handle = self.log.open("wb")
         self.process = subprocess.Popen(
-            argv, stdin=subprocess.DEVNULL, stdout=handle, stderr=subprocess.STDOUT
+            argv,
+            stdin=subprocess.DEVNULL,
+            stdout=handle,
+            stderr=subprocess.STDOUT,
+            **lifeline_popen(),
         )
         handle.close()
 

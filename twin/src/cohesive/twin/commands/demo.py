@@ -164,11 +164,14 @@ def _key_folder(args: argparse.Namespace, scenario: Scenario) -> Iterator[str | 
 
 
 def _table(recordings: dict[str, Path], folder: Path, out: TextIO) -> int:
-    """Table I from the two recordings (`cohesive report`); its exit code."""
+    """Table I from the two recordings (`cohesive report`, which ends with the demo); its exit
+    code."""
+    from cohesive.agent.process import lifeline_popen
+
     compared = subprocess.run(
         [sys.executable, "-m", "cohesive.cli", "report", str(recordings["baseline"]),
          str(recordings["dsr"]), "--out", str(folder / "report")],
-        capture_output=True, text=True, check=False,
+        capture_output=True, text=True, check=False, **lifeline_popen(),
     )  # fmt: skip
     out.write("\n" + compared.stdout)
     if compared.returncode:
