@@ -28,8 +28,11 @@ CAPACITY = 1 << 17
 """Samples held between two drains (about 4 s of 1000 robots' states at 33 Hz)."""
 LIVELINESS_CAPACITY = 100_000
 """Above any fleet size: token history beyond a channel's size would block (see the notes)."""
-RETRY_MAX_MS = 1000
-"""Longest wait between two tries of the endpoints [ms] (the first comes after 250 ms)."""
+RETRY_MAX_MS = 250
+"""Longest wait between two tries of the endpoints [ms] (the first comes after 100 ms): a viewer
+that follows trial after trial joins the next router before its twin is ready (a lockstep trial
+of virtual robots starts about 0.5 s after its router and can be over in a fraction of a
+second); four tries a second cost a router nothing."""
 
 
 def open_watching(options: NetworkOptions) -> zenoh.Session:
@@ -40,7 +43,7 @@ def open_watching(options: NetworkOptions) -> zenoh.Session:
         "connect/timeout_ms": -1,  # with exit_on_failure false: keep trying, in the background
         "connect/exit_on_failure": False,
         "connect/retry": {
-            "period_init_ms": 250,
+            "period_init_ms": 100,
             "period_max_ms": RETRY_MAX_MS,
             "period_increase_factor": 2.0,
         },
