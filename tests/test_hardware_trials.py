@@ -151,3 +151,20 @@ def test_robots_on_given_serial_ports(tmp_path: Path) -> None:
     assert result["hardware"] == ["r3", "r4"]
     assert result["virtual"] == ["r1", "r2"]
     assert not _dsr_problem(result["max_deformation_m"], simulated["dsr"]), result
+
+
+def test_an_agents_own_error_is_what_up_says(tmp_path: Path) -> None:
+    missing = tmp_path / "no-such-port"
+    done = subprocess.run(
+        [sys.executable, "-m", "cohesive.cli", "up", PAPER, "--serial", f"r1={missing}",
+         "--duration", "2", "--listen", free_endpoint()],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert done.returncode == 1, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1, done.stderr
+    assert lines[0].startswith(
+        "cohesive up: error: robot r1: its agent process exited (code 2): cohesive agent: error: "
+        f"--port {missing}: "
+    ), lines[0]
+    assert "could not open port" in lines[0]

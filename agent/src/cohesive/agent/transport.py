@@ -77,7 +77,13 @@ class ZenohTransport:
         self._command_key = keys.robot_command(fleet, robot_id)
         self._commands = session.declare_queryable(self._command_key, self._on_query)
         self._ticks: zenoh.Subscriber[None] | None = None
-        self._token = session.liveliness().declare_token(keys.robot_alive(fleet, robot_id))
+        self._alive_key = keys.robot_alive(fleet, robot_id)
+        self._token: zenoh.LivelinessToken | None = None
+
+    def announce(self) -> None:
+        """Declare the robot's liveliness token: it is present, ready for a trial. Call once its
+        driver is connected, so a launcher never counts on a robot whose link failed."""
+        self._token = self._session.liveliness().declare_token(self._alive_key)
 
     def _on_query(self, query: zenoh.Query) -> None:
         payload = query.payload.to_bytes() if query.payload is not None else b""

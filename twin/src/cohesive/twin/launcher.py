@@ -348,7 +348,9 @@ class Launcher:
                 problem = f"the {child.name} exited (code {code}): {child.tail()}"
                 break
             if code is not None and child.name != "twin":
+                said = child.tail(1)
                 problem = f"robot {child.name}: its agent process exited (code {code})"
+                problem += f": {said}" if said else ""
                 break
         with self.observed.lock:
             lost = [rid for rid in self.observed.lost if rid in self.plan.agents]

@@ -124,6 +124,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
                 scenario, args.robot, law, lambdas, driver, clock, transport, held, dropped
             )
             loop.opened = not args.opening_goal
+            transport.announce()
             print(
                 f"cohesive agent: {args.robot} ({args.driver}, {args.clock}) on fleet "
                 f"{options.fleet!r}: at rest, waiting for a start command (cohesive up)",
