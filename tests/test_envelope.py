@@ -8,7 +8,7 @@ import numpy as np
 
 from cohesive.agent.clock import FakeClock
 from cohesive.agent.drivers import SimDriver
-from cohesive.agent.envelope import envelope_faults
+from cohesive.agent.envelope import Envelope
 from cohesive.agent.gains import pinned_eigenvalues
 from cohesive.agent.loop import AgentLoop
 from cohesive.agent.transport import Inbound, MemoryTransport
@@ -19,7 +19,7 @@ from cohesive.protocols.scenario import Workspace, parse_scenario
 def test_a_target_past_a_bound_is_named_and_the_bounds_are_inside() -> None:
     workspace = Workspace(lower=(-1.0, -2.0, -3.0), upper=(1.0, 2.0, 3.0))
     targets = np.array([[1.0, -2.0, 3.0], [0.0, 2.5, 0.0], [0.0, 0.0, -3.25], [-1.5, 9.0, 0.0]])
-    assert envelope_faults(["a", "b", "c", "d"], workspace, targets) == {
+    assert Envelope(workspace).faults(["a", "b", "c", "d"], targets) == {
         "b": "b stopped: position 2.5 m would leave the workspace y ≤ 2 m",
         "c": "c stopped: position -3.25 m would leave the workspace z ≥ -3 m",
         "d": "d stopped: position -1.5 m would leave the workspace x ≥ -1 m",

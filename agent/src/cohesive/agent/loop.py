@@ -25,7 +25,7 @@ import numpy.typing as npt
 from cohesive.agent.clock import Clock, FakeClock
 from cohesive.agent.controller import Controller, SourceFilter
 from cohesive.agent.drivers import Driver, HeldForce, Reading
-from cohesive.agent.envelope import envelope_faults
+from cohesive.agent.envelope import Envelope
 from cohesive.agent.motion import Motion
 from cohesive.agent.transport import Inbound, Transport
 from cohesive.agent.validation import (
@@ -111,6 +111,7 @@ class AgentLoop:
         self.stopped = False
         """Whether a stop command ended the trial; later goals and starts are refused."""
         self.fault = ""
+        self._envelope = Envelope(scenario.workspace)
         self.halted = ""
         """Why the robot stopped itself for the rest of the trial (its law's target would have
         left the workspace, ``cohesive.agent.envelope``), or ""."""
@@ -250,7 +251,7 @@ class AgentLoop:
         if self.source is not None:
             self.source.advance()
         target = reading.position + velocity * self.scenario.dt
-        faults = envelope_faults([self.robot_id], self.scenario.workspace, target[np.newaxis])
+        faults = self._envelope.faults([self.robot_id], target[np.newaxis])
         if faults:
             self.halted = faults[self.robot_id]
             self._hold()

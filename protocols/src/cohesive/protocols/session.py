@@ -85,10 +85,9 @@ class NetworkOptions:
         """The options a router uses: listen where --listen says, else where the config file
         says, else on the default endpoint. UserError for plain links off loopback without
         --insecure."""
-        _refuse_exposure(self, "router")
-        if self.listening:
-            return self
-        return dataclasses.replace(self, listen=(self.default_endpoint,))
+        listening = self.listening
+        _refuse_exposure(self, listening)
+        return self if listening else dataclasses.replace(self, listen=(self.default_endpoint,))
 
     @property
     def listening(self) -> tuple[str, ...]:
@@ -134,9 +133,12 @@ def _lookup(settings: Mapping[str, Any], key: str) -> Any:
 def _file_listen_endpoints(path: str | None) -> tuple[str, ...]:
     """A config file's router listen endpoints (a list, or a per-mode object's ``router``);
     none when the file leaves them at Zenoh's default (every interface)."""
-    if path is None:
-        return ()
-    endpoints = _lookup(_config_file(path)[1], "listen/endpoints") or []
+    return () if path is None else _router_listens(_config_file(path)[1])
+
+
+def _router_listens(settings: Mapping[str, Any]) -> tuple[str, ...]:
+    """A file's router listen endpoints from its settings (``_file_listen_endpoints``)."""
+    endpoints = _lookup(settings, "listen/endpoints") or []
     if isinstance(endpoints, Mapping):
         endpoints = endpoints.get("router", [])
     return tuple(str(endpoint) for endpoint in endpoints)
@@ -164,16 +166,17 @@ def session_config(options: NetworkOptions, mode: Mode) -> zenoh.Config:
         require_tls(options.listen, "--listen")
         for key, value in tls_settings(options.tls, mode == "router").items():
             _insert(config, key, value, "--secure")
-    _refuse_exposure(options, mode)
+    routed = mode == "router" and not options.listen
+    _refuse_exposure(options, _router_listens(settings) if routed else options.listen)
     return config
 
 
-def _refuse_exposure(options: NetworkOptions, mode: Mode) -> None:
-    """UserError for plain links off loopback without --insecure: whoever reaches the port
-    could command every robot."""
+def _refuse_exposure(options: NetworkOptions, listening: tuple[str, ...]) -> None:
+    """UserError for plain links off loopback on the endpoints ``listening`` without
+    --insecure: whoever reaches the port could command every robot."""
     if options.tls or options.insecure:
         return
-    for endpoint in options.listening if mode == "router" else options.listen:
+    for endpoint in listening:
         if not is_loopback(endpoint) and not endpoint.startswith("tls/"):
             raise UserError(
                 f"--listen {endpoint}: not a loopback address; secure the fleet with --secure "

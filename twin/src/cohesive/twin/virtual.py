@@ -10,7 +10,7 @@ import numpy as np
 import numpy.typing as npt
 
 from cohesive.agent.controller import Controller, SourceFilter
-from cohesive.agent.envelope import envelope_faults
+from cohesive.agent.envelope import Envelope
 from cohesive.protocols.scenario import Law, Scenario
 from cohesive.twin.network import Network
 
@@ -27,7 +27,7 @@ class VirtualRobots:
         self.controller = Controller(scenario.dt, stiffness, law)
         self.max_speed = scenario.hardware.max_speed
         """Speed limit of each robot [m/s]."""
-        self.workspace = scenario.workspace
+        self.envelope = Envelope(scenario.workspace)
         self.running = False
         self.faults: dict[str, str] = {}
         """Robot id → why it stopped itself (its target would have left the workspace)."""
@@ -42,7 +42,7 @@ class VirtualRobots:
         own = positions[self.indices]
         wanted = self.controller.update(own, forces[self.indices], source)
         targets = own + wanted * self.controller.dt
-        faults = envelope_faults(self.ids, self.workspace, targets)
+        faults = self.envelope.faults(self.ids, targets)
         for robot, fault in faults.items():
             if robot not in self.faults:
                 self.faults[robot] = fault
