@@ -59,6 +59,11 @@ class Driver(Protocol):
         """Command zero velocity at once."""
         ...
 
+    def rehome(self) -> None:
+        """Take where the robot is now as home, and tare its force sensor, for a new trial;
+        blocks until done (a hardware robot's UserError when it cannot)."""
+        ...
+
     def close(self) -> None:
         """Stop and release the link."""
         ...
@@ -163,6 +168,52 @@ class SimDriver(ConnectedOnEnter):
         """Hold where it is."""
         self.command(np.zeros(3), 0.0)
 
+    def rehome(self) -> None:
+        """Start afresh from home, at rest."""
+        self._motion = Motion(np.zeros(3), np.zeros(3), self._clock.now(), 0.0)
+
     def close(self) -> None:
         """Stop; there is no link to release."""
         self.stop()
+
+
+class Coupled(ConnectedOnEnter):
+    """A hardware robot's ``driver`` with the twin's emulated ``coupling`` force added to each
+    reading: springs whose other end is a robot without hardware (a mixed trial). A reading
+    without its coupling force has no force, as a missed reading. Call it from the loop's
+    thread only."""
+
+    def __init__(self, driver: Driver, coupling: ForceSource) -> None:
+        self._driver = driver
+        self._coupling = coupling
+
+    def connect(self) -> None:
+        """Connect the robot."""
+        self._driver.connect()
+
+    def read(self) -> Reading:
+        """The robot's reading, its force with the coupling added."""
+        reading = self._driver.read()
+        if reading.fault or reading.force is None:
+            return reading
+        sensed = self._coupling.sense(reading.position)
+        if sensed is None:
+            return Reading(reading.time, reading.position, None)
+        coupling, age = sensed
+        return Reading(reading.time, reading.position, reading.force + coupling, age)
+
+    def command(self, velocity: Array, duration: float) -> Array:
+        """Command the robot."""
+        return self._driver.command(velocity, duration)
+
+    def stop(self) -> None:
+        """Stop the robot."""
+        self._driver.stop()
+
+    def rehome(self) -> None:
+        """Re-home the robot."""
+        self._driver.rehome()
+
+    def close(self) -> None:
+        """Close the robot's link."""
+        self._driver.close()

@@ -110,6 +110,15 @@ class AgentLoop:
         """Whether the trial's opening goal has arrived; other goals wait for it."""
         self.stopped = False
         """Whether a stop command ended the trial; later goals and starts are refused."""
+        self.end_on_stop = False
+        """Whether a stop command also ends the loop (a resident agent then goes idle)."""
+        self.until: int | None = None
+        """Updates after the opening goal at which the loop ends; None: until ``stop``."""
+        self._opened_at: int | None = None
+        self.last_health: Health | None = None
+        """The latest health report sent."""
+        self.last_reading = 0.0
+        """The clock's time of the latest reading [s]."""
         self.fault = ""
         self._envelope = Envelope(scenario.workspace)
         self.halted = ""
@@ -170,6 +179,8 @@ class AgentLoop:
             )
             if problem or command.goal is None:
                 return problem
+            if command.opening and self._opened_at is None:
+                self._opened_at = self.steps
             self.opened = True
             self._goal = np.array(command.goal, dtype=np.float64)
             if self.source is not None:
@@ -184,6 +195,8 @@ class AgentLoop:
             self.running = False
             self.stopped = True
             self._hold()
+            if self.end_on_stop:
+                self.stop_event.set()
             return ""
         problem = law_change_problem(command, self.controller.law, self._lambdas, self.scenario.dt)
         if problem or command.law is None:
@@ -294,6 +307,10 @@ class AgentLoop:
             )
         )
         self.steps += 1
+        self.last_reading = reading.time
+        opened = self._opened_at
+        if self.until is not None and opened is not None and self.steps - opened >= self.until:
+            self.stop_event.set()
 
     def _maybe_health(self) -> None:
         """Report health once a second, and at once when the fault changes."""
@@ -303,19 +320,18 @@ class AgentLoop:
             return
         self._last_health = now
         self._reported_fault = fault
-        self.transport.publish_health(
-            Health(
-                robot=self.robot_id,
-                steps=self.steps,
-                period_mean_ms=1e3 * float(np.mean(self._periods)) if self._periods else 0.0,
-                jitter_p50_ms=1e3 * _percentile(self._jitter, 50),
-                jitter_p99_ms=1e3 * _percentile(self._jitter, 99),
-                overruns=self._overruns,
-                sensing_age_p99_ms=1e3 * _percentile(self._ages, 99),
-                dropped=dict(self.dropped),
-                fault=fault,
-            )
+        self.last_health = Health(
+            robot=self.robot_id,
+            steps=self.steps,
+            period_mean_ms=1e3 * float(np.mean(self._periods)) if self._periods else 0.0,
+            jitter_p50_ms=1e3 * _percentile(self._jitter, 50),
+            jitter_p99_ms=1e3 * _percentile(self._jitter, 99),
+            overruns=self._overruns,
+            sensing_age_p99_ms=1e3 * _percentile(self._ages, 99),
+            dropped=dict(self.dropped),
+            fault=fault,
         )
+        self.transport.publish_health(self.last_health)
         self._jitter.clear()
         self._ages.clear()
         self._periods.clear()

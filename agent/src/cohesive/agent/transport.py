@@ -77,13 +77,6 @@ class ZenohTransport:
         self._command_key = keys.robot_command(fleet, robot_id)
         self._commands = session.declare_queryable(self._command_key, self._on_query)
         self._ticks: zenoh.Subscriber[None] | None = None
-        self._alive_key = keys.robot_alive(fleet, robot_id)
-        self._token: zenoh.LivelinessToken | None = None
-
-    def announce(self) -> None:
-        """Declare the robot's liveliness token: it is present, ready for a trial. Call once its
-        driver is connected, so a launcher never counts on a robot whose link failed."""
-        self._token = self._session.liveliness().declare_token(self._alive_key)
 
     def _on_query(self, query: zenoh.Query) -> None:
         payload = query.payload.to_bytes() if query.payload is not None else b""
@@ -111,8 +104,8 @@ class ZenohTransport:
         item.query.drop()
 
     def close(self) -> None:
-        """Undeclare everything, token last, so the twin sees the robot go."""
-        for entity in (self._ticks, self._commands, self._state, self._health, self._token):
+        """Undeclare everything (the robot's presence is ``cohesive.agent.presence``'s)."""
+        for entity in (self._ticks, self._commands, self._state, self._health):
             if entity is not None:
                 entity.undeclare()
 

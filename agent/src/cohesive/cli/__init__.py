@@ -28,6 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "up": ("cohesive.twin.commands.up", "run a whole trial: router, agents, twin, metrics"),
     "goal": ("cohesive.twin.commands.goal", "send the leaders a new goal (operator)"),
     "stop": ("cohesive.twin.commands.stop", "stop every robot now (operator)"),
+    "fleet": ("cohesive.twin.commands.fleet", "list the robots present on a fleet (read only)"),
     "router": ("cohesive.twin.commands.router", "host a Zenoh router for a fleet"),
     "keys": ("cohesive.twin.commands.keys", "make a fleet's certificates, keys and router ACL"),
     "emulate": ("cohesive.twin.commands.emulate", "emulate robots' hardware on serial ports"),

@@ -10,6 +10,8 @@ physics for springs whose other end is virtual, not robot-to-robot communication
 | robot/<id>/health | agent → launcher, recorder | Health, once a second |
 | robot/<id>/command | operator → agent (query) | Command → CommandReply |
 | robot/<id>/alive | agent (liveliness token) | presence |
+| robot/<id>/info | anyone → agent (query) | RobotInfo |
+| robot/<id>/offer | operator → resident agent (query) | TrialOffer → OfferReply |
 | twin/sense/<id> | agent → twin (query) | SenseRequest → SensedForce (sensor or coupling) |
 | twin/tick | twin → agents (lockstep) | Tick |
 | twin/snapshot | twin → launcher, recorder, viewer | Snapshot, every step |
@@ -42,7 +44,8 @@ def check_fleet(fleet: str) -> str:
 
 
 def robot(fleet: str, robot_id: str, leaf: str) -> str:
-    """``cohesive/<fleet>/robot/<id>/<leaf>``; leaf is state, health, command or alive."""
+    """``cohesive/<fleet>/robot/<id>/<leaf>``; leaf is state, health, command, alive, info or
+    offer."""
     return f"{ROOT}/{fleet}/robot/{robot_id}/{leaf}"
 
 
@@ -64,6 +67,16 @@ def robot_command(fleet: str, robot_id: str) -> str:
 def robot_alive(fleet: str, robot_id: str) -> str:
     """A robot's liveliness token."""
     return robot(fleet, robot_id, "alive")
+
+
+def robot_info(fleet: str, robot_id: str) -> str:
+    """The queryable through which an agent says what it is (``cohesive fleet``)."""
+    return robot(fleet, robot_id, "info")
+
+
+def robot_offer(fleet: str, robot_id: str) -> str:
+    """The queryable through which a resident agent takes trial offers."""
+    return robot(fleet, robot_id, "offer")
 
 
 def every_robot(fleet: str, leaf: str) -> str:

@@ -152,6 +152,72 @@ class Snapshot(Message, frozen=True, kw_only=True):
     """Virtual-source displacement y_d [m; world frame]."""
 
 
+class TrialOffer(Message, frozen=True, kw_only=True):
+    """An operator's invitation to a resident agent (``cohesive agent --config``) to run one
+    trial; the agent checks it against its own limits and answers an OfferReply."""
+
+    trial: str
+    """The trial's id, unique per run of ``cohesive up``."""
+    scenario: str
+    """The scenario file's text (TOML)."""
+    sha256: str
+    """Hex SHA-256 of ``scenario``'s UTF-8 bytes, so a damaged text is refused."""
+    clock: Literal["realtime", "lockstep"]
+    law: LawKind
+    duration: float
+    """How long the trial runs from its opening goal [s]; then the robot stops and is idle."""
+    coupling: bool = False
+    """A hardware robot adds the twin's force from springs to robots without hardware."""
+
+
+class OfferReply(Message, frozen=True, kw_only=True):
+    """A resident agent's answer to a TrialOffer."""
+
+    robot: RobotId
+    accepted: bool
+    reason: str = ""
+    """Why the offer was refused."""
+    differences: dict[str, str] = msgspec.field(default_factory=dict)
+    """Field → how the robot's own config differs from the scenario, where its own wins."""
+
+
+RobotPhase = Literal["idle", "ready", "running", "fault"]
+"""A resident agent's state: idle between trials, ready once an offer is accepted, running
+once started, fault while its robot cannot be driven."""
+
+
+class RobotInfo(Message, frozen=True, kw_only=True):
+    """What an agent says of itself on its info queryable (``cohesive fleet``)."""
+
+    robot: RobotId
+    host: str
+    pid: int
+    version: str
+    """The cohesive-agent package's version."""
+    protocol: int
+    """The network protocol's version (``VERSION``)."""
+    driver: Literal["serial", "sim"]
+    port: str
+    axes: int
+    """Axes the robot drives (1–3)."""
+    max_speed: float
+    """[m/s]"""
+    envelope: tuple[Vector3, Vector3]
+    """Lower and upper displacement from home [m]."""
+    resident: bool
+    """Whether it stays between trials (``--config``) or runs one trial's scenario."""
+    state: RobotPhase
+    trial: str = ""
+    """The trial it is in, "" when idle."""
+    fault: str = ""
+    health: Health | None = None
+    """Its latest health report."""
+    sensed_at: float = 0.0
+    """Its monotonic clock at its latest sensor reading [s]."""
+    now: float = 0.0
+    """Its monotonic clock when it answered [s]: ``now − sensed_at`` is the sensing age."""
+
+
 Phase = Literal["ready", "running", "done", "stopped", "failed"]
 """A trial's course: "stopped" is a trial ended early by a stop command or a signal."""
 

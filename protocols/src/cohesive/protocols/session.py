@@ -21,6 +21,7 @@ import dataclasses
 import json
 import os
 import re
+import threading
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -205,6 +206,30 @@ def open_session(
         return zenoh.open(config)
     except zenoh.ZError as exc:
         raise UserError(_open_problem(options, mode, str(exc), config)) from None
+
+
+def open_when_routed(options: NetworkOptions, stop: threading.Event) -> zenoh.Session | None:
+    """A client session that waits as long as it takes for its router, as a robot's computer
+    that starts before its fleet's router does; Zenoh then keeps reconnecting to it whenever it
+    comes back. The wait runs on a daemon thread, so that ``stop`` (set by a signal handler)
+    ends it: None then."""
+    box: list[zenoh.Session | BaseException] = []
+    opened = threading.Event()
+
+    def opening() -> None:
+        try:
+            box.append(open_session(options, "client", {"connect/timeout_ms": -1}))
+        except BaseException as exc:
+            box.append(exc)
+        opened.set()
+
+    threading.Thread(target=opening, name="open-session", daemon=True).start()
+    while not opened.wait(0.1):
+        if stop.is_set():
+            return None
+    if isinstance(box[0], BaseException):
+        raise box[0]
+    return box[0]
 
 
 _RUST_LOCATION = re.compile(r"\s+at \S+\.rs:\d+\.?")

@@ -12,6 +12,7 @@ without an exit path, by SIGKILL, still takes its children with it.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import signal
 import subprocess
 import sys
@@ -26,6 +27,7 @@ from typing import Any, Literal, TypeVar
 import numpy as np
 import zenoh
 
+from cohesive.agent.presence import LOOKUP_TIMEOUT, present, who
 from cohesive.agent.process import lifeline_popen
 from cohesive.agent.scheduling import rt_priority_argv, rt_priority_for_new_threads
 from cohesive.agent.validation import STOPPED
@@ -43,7 +45,7 @@ from cohesive.protocols.messages import (
 from cohesive.protocols.scenario import Scenario
 from cohesive.protocols.session import NetworkOptions, open_session
 from cohesive.protocols.snapshots import snapshot_arrays
-from cohesive.twin import operator
+from cohesive.twin import invitations, operator
 from cohesive.twin.metrics import TrialMetrics, observed_metrics
 from cohesive.twin.runtime import STOPPED_BY_OPERATOR
 from cohesive.twin.security.acl import router_settings
@@ -137,11 +139,24 @@ class Plan:
     rt_priority: int | None = None
     """SCHED_FIFO priority of the agents, the twin and the emulator; None: the normal
     scheduler."""
+    resident: list[str] = field(default_factory=list)
+    """Robots whose resident agents (``cohesive agent --config``) are invited to the trial."""
+    resident_all: bool = False
+    """Invite every resident agent on the fleet whose robot the scenario names (``--resident
+    all``): ``resident`` is filled when the trial starts."""
+    resident_hardware: list[str] = field(default_factory=list)
+    """The resident robots that say they drive hardware (found when the trial starts)."""
 
     @property
     def hardware(self) -> list[str]:
-        """Robots with hardware (emulated or real), in scenario order."""
-        return [r for r in self.scenario.robot_ids if r in self.serial or r in self.emulate]
+        """Robots with hardware (emulated, real or resident), in scenario order."""
+        hardware = {*self.serial, *self.emulate, *self.resident_hardware}
+        return [r for r in self.scenario.robot_ids if r in hardware]
+
+    @property
+    def spawned(self) -> list[str]:
+        """Robots whose agents the launcher starts itself."""
+        return [r for r in self.agents if r not in self.resident]
 
     def coupled(self, robot_id: str) -> bool:
         """Whether a hardware robot has a spring to a robot without hardware."""
@@ -235,6 +250,12 @@ def _command_argv(command: str, plan: Plan, network: list[str]) -> list[str]:
     return [*argv, "--opening-goal", *rt_priority_argv(plan.rt_priority)]
 
 
+def _offered_duration(plan: Plan) -> float:
+    """How long a resident robot is asked to run from the opening goal [s]: the trial, and in
+    real time the launcher's own wait for the twin's verdict and for the last snapshot."""
+    return plan.duration + (VERDICT_WAIT + GRACE if plan.clock == "realtime" else 0.0)
+
+
 class Launcher:
     """Runs one trial. ``run`` returns the metrics; ``close`` ends everything."""
 
@@ -280,6 +301,9 @@ class Launcher:
         with rt_priority_for_new_threads(self.plan.rt_priority):  # the router's threads
             session = open_session(self.options, self._mode, settings)
         self._session = session
+        # Before the presence subscriber: with it declared, a liveliness query right after
+        # opening is answered from the session's own, still empty, view of the tokens.
+        self._refuse_uninvited(session)
         fleet = self.fleet
         self._entities = [
             session.declare_subscriber(keys.twin(fleet, "snapshot"), self._on_snapshot),
@@ -428,6 +452,11 @@ class Launcher:
         the goal; the metrics cover ``duration`` from the goal on.
         """
         session = self._open()
+        if self.plan.resident:
+            try:
+                self.plan = invitations.discover(session, self.fleet, self.plan, self.progress)
+            except invitations.InvitationError as exc:
+                raise LaunchError(str(exc)) from None
         logs = Path(self._logs.name)
         plan = self.plan
         dt = plan.scenario.dt
@@ -440,13 +469,19 @@ class Launcher:
         ports = dict(plan.serial)
         if plan.emulate:
             ports.update(self._start_emulator(logs))
-        for robot_id in plan.agents:
+        if plan.resident:
+            offer = invitations.trial_offer(plan, _offered_duration(plan))
+            try:
+                invitations.invite(session, self.fleet, plan, offer, self.progress, self.announce)
+            except invitations.InvitationError as exc:
+                raise LaunchError(str(exc)) from None
+        for robot_id in plan.spawned:
             argv = [*_command_argv("agent", plan, self._network), "--robot", robot_id]
             if robot_id in ports:
                 argv += ["--driver", "serial", "--port", ports[robot_id]]
                 argv += ["--coupling"] if plan.coupled(robot_id) else []
             self.children.append(Child(robot_id, argv, logs))
-        self.progress(f"starting {len(plan.agents)} agents")
+        self.progress(f"starting {len(plan.spawned)} agents")
         self._wait(self._agents_up, "the agents' liveliness tokens", STARTUP_TIMEOUT)
         twin_duration = plan.duration + (VERDICT_WAIT if realtime else 0.0)  # from the goal
         twin_argv = _command_argv("twin", plan, self._network)
@@ -496,6 +531,36 @@ class Launcher:
         if realtime:  # the twin runs out its margin and says "done": no stop ends a whole trial
             self._wait(self._twin_phase("done"), "the twin to finish", VERDICT_WAIT + GRACE)
         return self._metrics(first, steps)
+
+    def _refuse_uninvited(self, session: zenoh.Session) -> None:
+        """Invite, for ``--resident all``, every robot of the scenario present on the fleet;
+        LaunchError when an agent of one of the scenario's robots is on the fleet and the
+        trial did not invite it: the trial never adopts it."""
+        plan = self.plan
+        alive = keys.every_robot(self.fleet, "alive")
+        found = [
+            rid for rid in present(session, alive, LOOKUP_TIMEOUT) if rid in plan.scenario.robot_ids
+        ]
+        if plan.resident_all:
+            if not found:
+                raise LaunchError(
+                    f"--resident all: no agent of the scenario's robots is on fleet {self.fleet!r}"
+                )
+            if both := [rid for rid in found if rid in plan.serial or rid in plan.emulate]:
+                raise LaunchError(
+                    f"--resident all: {', '.join(both)} is on the fleet and named by --serial "
+                    "or --emulate too; a resident robot drives its own hardware"
+                )
+            resident = [rid for rid in plan.scenario.robot_ids if rid in found]
+            agents = [rid for rid in plan.scenario.robot_ids if rid in plan.agents or rid in found]
+            self.plan = dataclasses.replace(plan, resident=resident, agents=agents)
+        for robot_id in found:
+            if robot_id not in self.plan.resident:
+                raise LaunchError(
+                    f"robot {robot_id} is already on fleet {self.fleet!r} "
+                    f"({who(session, self.fleet, robot_id)}), an agent this trial did not "
+                    f"start: end it, or invite it with --resident {robot_id}"
+                )
 
     def _raise_if_stopped(self, first: int, steps: int) -> None:
         """TrialStoppedError, with the metrics of the steps done, once the twin says "stopped"."""

@@ -8,7 +8,14 @@ the robot at once when the link fails, and resumes when it comes back. --couplin
 twin's force from springs to virtual robots (a mixed trial). --clock lockstep makes the twin the
 clock (soft robots only); realtime ticks on this machine's monotonic clock.
 
+With --config robot.toml it is resident: it runs no scenario of its own, stays present
+between trials and takes each trial the operator offers (cohesive up --resident), checked
+against the robot's own limits; the robot's hardware facts (port, force sign and scale, speed
+limit, envelope) come from that file. A second agent for a robot already on the fleet is
+refused, naming the first.
+
 examples:
+  cohesive agent --config /etc/cohesive/r1.toml
   cohesive agent scenarios/paper.toml --robot r1
   cohesive agent scenarios/paper.toml --robot r2 --clock lockstep --connect tcp/127.0.0.1:7447
   cohesive agent scenarios/paper.toml --robot r1 --driver serial --port /dev/ttyACM0
@@ -21,7 +28,7 @@ import sys
 from typing import TextIO
 
 from cohesive.agent.scheduling import add_rt_priority_argument
-from cohesive.cli.flags import add_scenario_argument, add_trial_arguments
+from cohesive.cli.flags import add_trial_arguments
 from cohesive.protocols.session import add_network_arguments
 
 SENSE_TIMEOUT = 0.5
@@ -30,12 +37,28 @@ and the loop bridges a single miss with the last sample."""
 REPORT_TIMEOUT = 0.75
 """A hardware robot whose latest sensor report is older than this fraction of δt is stopped: the
 next update at the latest notices, within 2 δt of the last report."""
+RESIDENT_DT = 0.03
+"""The δt [s] a resident hardware robot's report timeout is set for before any trial: the
+paper's."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cohesive agent``."""
-    add_scenario_argument(parser)
-    parser.add_argument("--robot", required=True, metavar="ID", help="which robot this is")
+    parser.add_argument(
+        "scenario",
+        metavar="SCENARIO",
+        nargs="?",
+        help="scenario file (TOML) of the one trial to run; none with --config",
+    )
+    parser.add_argument(
+        "--config",
+        metavar="ROBOT.toml",
+        help="run resident with this robot's own config, taking trials from the operator "
+        "(default: run SCENARIO once)",
+    )
+    parser.add_argument(
+        "--robot", metavar="ID", help="which robot this is (default: --config's id)"
+    )
     parser.add_argument(
         "--driver",
         choices=["sim", "serial"],
@@ -63,13 +86,104 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace, out: TextIO) -> int:
     """Run ``cohesive agent`` until stopped; returns the exit code."""
+    from cohesive.protocols.errors import UserError
+
+    if args.config is None:
+        if args.scenario is None or args.robot is None:
+            raise UserError("give SCENARIO and --robot ID, or --config ROBOT.toml to run resident")
+        return _run_scenario(args)
+    given = [
+        flag
+        for flag, value, default in (
+            ("SCENARIO", args.scenario, None),
+            ("--robot", args.robot, None),
+            ("--driver", args.driver, "sim"),
+            ("--port", args.port, None),
+            ("--baud", args.baud, 115200),
+            ("--coupling", args.coupling, False),
+            ("--clock", args.clock, "realtime"),
+            ("--law", args.law, None),
+            ("--opening-goal", args.opening_goal, False),
+        )
+        if value != default
+    ]
+    if given:
+        raise UserError(
+            f"--config: {', '.join(given)} come from the robot's config or each trial's offer; "
+            "drop them"
+        )
+    return _run_resident(args)
+
+
+def _run_resident(args: argparse.Namespace) -> int:
+    """``cohesive agent --config``: resident until stopped."""
+    import gc
+    import threading
+    from collections import Counter
+
+    from cohesive.agent.clock import MonotonicClock
+    from cohesive.agent.drivers import Driver
+    from cohesive.agent.presence import Presence
+    from cohesive.agent.process import stop_on_signals
+    from cohesive.agent.resident import ResidentAgent
+    from cohesive.agent.scheduling import apply_rt_priority
+    from cohesive.agent.serial_driver import LinkConfig, SerialDriver
+    from cohesive.protocols.robot_config import load_robot_config
+    from cohesive.protocols.session import network_options, open_when_routed
+
+    config = load_robot_config(args.config)
+    options = network_options(args, config.id)
+    apply_rt_priority(args.rt_priority)
+    dropped: Counter[str] = Counter()
+    driver: Driver | None = None
+    if config.driver == "serial":
+        gain = config.force_sign * config.force_scale
+        link = LinkConfig(config.port, config.baud, gain, REPORT_TIMEOUT * RESIDENT_DT)
+        driver = SerialDriver(link, MonotonicClock(), dropped)
+    ended = threading.Event()
+    print(
+        f"cohesive agent: {config.id}: waiting for the fleet's router "
+        f"({', '.join(options.connect) or 'the default endpoint'})",
+        file=sys.stderr,
+        flush=True,
+    )
+    with stop_on_signals(ended.set):
+        session = open_when_routed(options, ended)
+    if session is None:
+        return 0
+    with session:
+        if driver is not None:
+            driver.connect()
+        try:
+            resident = ResidentAgent(config, session, options.fleet, driver, dropped)
+            with Presence(session, options.fleet, config.id, resident.describe) as presence:
+                presence.announce()
+                where = f"serial on {config.port}" if config.port else "sim"
+                print(
+                    f"cohesive agent: {config.id} (resident, {where}) on fleet {options.fleet!r}: "
+                    f"idle, waiting for a trial (cohesive up --resident {config.id})",
+                    file=sys.stderr,
+                    flush=True,
+                )
+                gc.freeze()  # what start-up allocated is never collected: shorter pauses
+                with stop_on_signals(resident.stop):
+                    resident.run()
+        finally:
+            if driver is not None:
+                driver.close()
+    return 0
+
+
+def _run_scenario(args: argparse.Namespace) -> int:
+    """``cohesive agent SCENARIO --robot ID``: one trial's agent, until stopped."""
     import gc
     from collections import Counter
 
     from cohesive.agent.clock import FakeClock, MonotonicClock
-    from cohesive.agent.drivers import Driver, HeldForce, SimDriver
+    from cohesive.agent.drivers import Coupled, Driver, HeldForce, SimDriver
     from cohesive.agent.gains import check_law, file_origins, pinned_eigenvalues
     from cohesive.agent.loop import AgentLoop
+    from cohesive.agent.presence import Presence, scenario_agent_info
     from cohesive.agent.process import stop_on_signals
     from cohesive.agent.scheduling import apply_rt_priority
     from cohesive.agent.sensing import QueriedForce
@@ -107,12 +221,12 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             robot = next(r for r in scenario.robots if r.id == args.robot)
             gain = robot.force_sign * robot.force_scale
             config = LinkConfig(args.port, args.baud, gain, REPORT_TIMEOUT * scenario.dt)
-            coupling = (
-                QueriedForce(session, options.fleet, args.robot, timeout, dropped, "coupling")
-                if args.coupling
-                else None
-            )
-            driver = SerialDriver(config, clock, dropped, coupling)
+            driver = SerialDriver(config, clock, dropped)
+            if args.coupling:
+                coupling = QueriedForce(
+                    session, options.fleet, args.robot, timeout, dropped, "coupling"
+                )
+                driver = Coupled(driver, coupling)
         else:
             forces = held or QueriedForce(session, options.fleet, args.robot, timeout, dropped)
             driver = SimDriver(clock, forces, scenario.hardware.max_speed)
@@ -124,17 +238,19 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
                 scenario, args.robot, law, lambdas, driver, clock, transport, held, dropped
             )
             loop.opened = not args.opening_goal
-            transport.announce()
-            print(
-                f"cohesive agent: {args.robot} ({args.driver}, {args.clock}) on fleet "
-                f"{options.fleet!r}: at rest, waiting for a start command (cohesive up)",
-                file=sys.stderr,
-                flush=True,
-            )
-            gc.freeze()  # what start-up allocated is never collected: shorter pauses in the loop
-            with stop_on_signals(loop.stop):
-                if lockstep:
-                    loop.run_lockstep()
-                else:
-                    loop.run_realtime()
+            describe = scenario_agent_info(loop, args.driver, args.port or "")
+            with Presence(session, options.fleet, args.robot, describe) as presence:
+                presence.announce()
+                print(
+                    f"cohesive agent: {args.robot} ({args.driver}, {args.clock}) on fleet "
+                    f"{options.fleet!r}: at rest, waiting for a start command (cohesive up)",
+                    file=sys.stderr,
+                    flush=True,
+                )
+                gc.freeze()  # what start-up allocated is never collected: shorter pauses
+                with stop_on_signals(loop.stop):
+                    if lockstep:
+                        loop.run_lockstep()
+                    else:
+                        loop.run_realtime()
     return 0

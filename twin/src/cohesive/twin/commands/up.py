@@ -9,6 +9,13 @@ Hardware robots run real time, always as agent processes with the serial driver:
 starts `cohesive emulate` for them (ptys, rig physics), --serial ID=PORT uses real ports. Their
 springs to each other are physical; springs to the other robots are emulated by the twin.
 
+--resident ID,ID… invites robots whose resident agents (cohesive agent --config robot.toml) are
+on the fleet; --resident all, every one present whose robot the scenario names. Each is offered
+the trial and checks it against its own limits; one missing or refusing stops the trial before
+it starts, naming the robot and why.
+The other robots run as --agents and --emulate say. With --connect up joins that router (cohesive
+router, where the resident robots are) instead of hosting one.
+
 A goal sent (cohesive goal) before the trial's own goal is out is refused: "trial not started
 yet". cohesive stop ends the trial early: up says so and prints the metrics of the steps done.
 
@@ -24,6 +31,7 @@ examples:
   cohesive up scenarios/paper.toml --emulate all --duration 20
   cohesive up scenarios/paper.toml --emulate r1,r2 --agents none
   cohesive up scenarios/paper.toml --serial r1=/dev/ttyACM0 --serial r2=/dev/ttyACM1
+  cohesive up scenarios/paper.toml --resident all --connect tcp/192.168.1.10:7447
 """
 
 from __future__ import annotations
@@ -67,6 +75,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_scenario_argument(parser)
     add_robot_list_argument(
         parser, "--agents", "robots run as agent processes; the twin simulates the rest", "all"
+    )
+    add_robot_list_argument(
+        parser,
+        "--resident",
+        "robots whose resident agents on the fleet are invited; all: every one present",
+        "none",
     )
     add_clock_argument(parser, CLOCK_HELP)
     add_law_argument(parser)
@@ -127,13 +141,19 @@ def _add_hardware_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace, out: TextIO) -> int:
     """Run ``cohesive up``; returns the exit code."""
     from cohesive.agent.process import interrupt_on_sigterm
+    from cohesive.protocols.errors import UserError
     from cohesive.protocols.session import network_options
     from cohesive.twin.launcher import Launcher
 
     tty = sys.stderr.isatty()
     plan = _plan(args)
     options = network_options(args, "router")
-    launcher = Launcher(plan, options, status_line(tty), announce=announcer(tty))
+    router = None
+    if options.connect:
+        if options.listen:
+            raise UserError("--connect joins a router and --listen hosts one; give one of them")
+        router = options.connect[0]
+    launcher = Launcher(plan, options, status_line(tty), router, announcer(tty))
     with interrupt_on_sigterm():
         try:
             code = _trial(launcher, args, out, tty)
@@ -147,6 +167,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
 def _plan(args: argparse.Namespace) -> Plan:
     """The trial the flags ask for, checked: the scenario, its law and where each robot runs."""
     from cohesive.agent.gains import check_law, file_origins
+    from cohesive.protocols.errors import UserError
     from cohesive.twin.launcher import Plan
     from cohesive.twin.law_check import load_network
 
@@ -156,8 +177,15 @@ def _plan(args: argparse.Namespace) -> Plan:
         scenario.law, network.spectrum.modes(), scenario.dt, file_origins(args.scenario), args.law
     )
     serial, emulate = _hardware(args, scenario)
+    resident_all = args.resident == "all"
+    resident = [] if resident_all else robot_ids(args.resident, scenario.robot_ids, "--resident")
+    if both := sorted(set(resident) & {*serial, *emulate}):
+        raise UserError(
+            f"--resident and --serial/--emulate both name {', '.join(both)}; a resident robot "
+            "drives its own hardware"
+        )
     agents = set(robot_ids(args.agents, scenario.robot_ids, "--agents")) | set(serial)
-    agents |= set(emulate)
+    agents |= {*emulate, *resident}
     return Plan(
         scenario_path=args.scenario,
         scenario=scenario,
@@ -172,6 +200,8 @@ def _plan(args: argparse.Namespace) -> Plan:
         record=args.record,
         rt_priority=args.rt_priority,
         view=viewing,
+        resident=[rid for rid in scenario.robot_ids if rid in resident],
+        resident_all=resident_all,
     )
 
 
@@ -278,6 +308,7 @@ def _summary(
         "clock": plan.clock,
         "agents": plan.agents,
         "hardware": plan.hardware,
+        "resident": plan.resident,
         "virtual": [rid for rid in scenario.robot_ids if rid not in plan.agents],
         "loop_jitter_p99_ms": observed.jitter_p99_ms,
         "sensing_age_p99_ms": observed.sensing_age_p99_ms,

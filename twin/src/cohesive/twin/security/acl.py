@@ -4,13 +4,14 @@ The router enforces it on every client's link, with default deny; subjects are m
 certificate's common name (mTLS). Each role may do its part of ``cohesive.protocols.keys``'s
 table and nothing else:
 
-- robot rK: put its own state and health; hold its own command queryable and liveliness token;
+- robot rK: put its own state and health; hold its own command, info and offer queryables and
+  liveliness token; ask who holds its own id (token and info); watch the twin's presence;
   query ``twin/sense/rK`` only; subscribe to tick and its own keys.
 - twin: put tick, snapshot and status; hold the sense queryables, its command queryable (and
   those of the robots it simulates) and its token; subscribe to robot states and presence.
-- operator: query robot and twin commands; subscribe to everything and watch presence.
-- observer: subscribe to everything and watch presence; no put, no command query, no
-  queryable, no token.
+- operator: query robot and twin commands and make trial offers; an observer's rights.
+- observer: subscribe to everything, watch presence and ask robots for their info; no put, no
+  command query, no queryable, no token.
 
 A rule allows a message when one of its key expressions *includes* the message's key (Zenoh's
 ACL semantics), so a subscriber on ``cohesive/<fleet>/**`` needs that very expression. Ingress
@@ -106,6 +107,7 @@ def watching(fleet: str) -> list[Grant]:
             both,
         ),
         Grant("watch-caches", "ingress", ("query",), (advanced(everything),)),
+        Grant("info", "ingress", ("query",), (keys.every_robot(fleet, "info"),)),
         Grant("watched", "egress", ("put", "liveliness_token"), both),
         Grant("watched-caches", "egress", ("reply",), (everything,)),
     ]
@@ -115,12 +117,22 @@ def robot_grants(fleet: str, robot_id: str) -> list[Grant]:
     """Robot ``robot_id``'s rows: its own state, health, command queryable and token; its own
     force readings; the ticks and its own keys."""
     command = keys.robot_command(fleet, robot_id)
+    info = keys.robot_info(fleet, robot_id)
+    offer = keys.robot_offer(fleet, robot_id)
     sense = keys.twin_sense(fleet, robot_id)
     heard = (keys.twin(fleet, "tick"), keys.robot(fleet, robot_id, "**"))
+    alive = keys.robot_alive(fleet, robot_id)
+    twin_alive = keys.twin(fleet, "alive")
     return [
         *publishing(fleet, [keys.robot_state(fleet, robot_id), keys.robot_health(fleet, robot_id)]),
         *serving("command", [command], [command, keys.every_robot(fleet, "command")]),
-        Grant("alive", "ingress", ("liveliness_token",), (keys.robot_alive(fleet, robot_id),)),
+        *serving("info", [info], [info, keys.every_robot(fleet, "info")]),
+        *serving("offer", [offer], [offer]),
+        Grant("alive", "ingress", ("liveliness_token",), (alive,)),
+        Grant("others", "ingress", ("liveliness_query", "query"), (alive, info)),
+        Grant("others-answer", "egress", ("liveliness_token", "reply"), (alive, info)),
+        Grant("twin", "ingress", ("declare_liveliness_subscriber",), (twin_alive,)),
+        Grant("twin-present", "egress", ("liveliness_token",), (twin_alive,)),
         Grant("sense", "ingress", ("query",), (sense,)),
         Grant("sensed", "egress", ("reply",), (sense,)),
         Grant("subscribe", "ingress", ("declare_subscriber",), heard),
@@ -156,7 +168,11 @@ def twin_grants(fleet: str) -> list[Grant]:
 def operator_grants(fleet: str) -> list[Grant]:
     """An operator's rows: an observer's, and the command queries (replies come back as the
     observer's cache replies do, on keys of the fleet)."""
-    commands = (keys.every_robot(fleet, "command"), keys.twin(fleet, "command"))
+    commands = (
+        keys.every_robot(fleet, "command"),
+        keys.twin(fleet, "command"),
+        keys.every_robot(fleet, "offer"),
+    )
     return [*watching(fleet), Grant("command", "ingress", ("query",), commands)]
 
 

@@ -1,0 +1,301 @@
+"""A resident agent (``cohesive agent --config robot.toml``): it stays on its robot between
+trials and takes each trial from the operator as an offer.
+
+Idle, it holds the robot at rest and reads its sensors every ``IDLE_PERIOD``, so a fault is
+reported (on its info queryable and its log) while no trial runs. An offer (``TrialOffer``) is
+checked against the robot's own limits (``cohesive.agent.offers``) and answered; an accepted one
+re-homes the robot and runs the trial in an ``AgentLoop`` on this thread, with the same law code
+as every agent. The trial ends at a stop command, once its duration from the opening goal is
+over, when its opening goal never comes, or when the network goes: a robot whose law needs the
+twin's force, or that runs in lockstep, stops then; a hardware robot without coupling finishes
+the transport unless its config says ``on_network_loss = "stop"``. Then the robot stops and the
+agent is idle again, still present.
+
+Threading: ``run`` and every trial run on the caller's thread. Zenoh callbacks only queue an
+offer, answer a busy one, or set events; ``describe`` only reads.
+"""
+
+from __future__ import annotations
+
+import queue
+import sys
+import threading
+from collections import Counter
+from dataclasses import dataclass
+from typing import TextIO
+
+import zenoh
+
+from cohesive.agent.clock import FakeClock, MonotonicClock
+from cohesive.agent.drivers import Coupled, Driver, HeldForce, SimDriver
+from cohesive.agent.loop import AgentLoop
+from cohesive.agent.offers import Accepted, check_offer
+from cohesive.agent.presence import HOST, PID, agent_version
+from cohesive.agent.sensing import QueriedForce
+from cohesive.agent.transport import Inbound, ZenohTransport
+from cohesive.protocols import keys
+from cohesive.protocols.messages import (
+    VERSION,
+    MessageError,
+    OfferReply,
+    RobotInfo,
+    RobotPhase,
+    TrialOffer,
+    decode,
+    encode,
+)
+from cohesive.protocols.robot_config import RobotConfig
+
+IDLE_PERIOD = 0.03
+"""Seconds between sensor readings while idle."""
+SENSE_TIMEOUT = 0.5
+"""A soft robot waits this fraction of δt for its force (as ``cohesive agent``)."""
+OPENING_TIMEOUT = 90.0
+"""Seconds after accepting an offer within which the trial's opening goal must come."""
+MARGIN = 5.0
+"""Seconds a trial may run past its duration before the robot ends it itself; the operator's
+stop normally comes first."""
+
+
+@dataclass
+class _Trial:
+    """The trial under way."""
+
+    offer: TrialOffer
+    loop: AgentLoop
+    needs_network: bool
+    """Whether the law needs the twin's force (a soft robot, coupling, lockstep)."""
+    twin_seen: bool = False
+    ended_by: str = ""
+    """Why the trial ended other than by its stop or duration."""
+
+
+class ResidentAgent:
+    """One robot's resident agent on an open session. ``driver`` is the hardware robot's
+    connected driver (None for a soft robot, whose ideal actuator each trial makes afresh)."""
+
+    def __init__(
+        self,
+        config: RobotConfig,
+        session: zenoh.Session,
+        fleet: str,
+        driver: Driver | None,
+        dropped: Counter[str],
+        axes: int = 3,
+        log: TextIO = sys.stderr,
+    ) -> None:
+        self.config = config
+        self._session = session
+        self._fleet = fleet
+        self._driver = driver
+        self._dropped = dropped
+        self._axes = axes
+        self._log = log
+        self._clock = MonotonicClock()
+        self._offers: queue.SimpleQueue[Inbound] = queue.SimpleQueue()
+        self._stop = threading.Event()
+        self._trial: _Trial | None = None
+        self._idle_fault = ""
+        self._sensed_at = 0.0
+        self.trials = 0
+        """Trials run so far."""
+
+    # --- what it says of itself (Zenoh's callback threads) --------------------------------
+
+    def describe(self) -> RobotInfo:
+        """This robot's info now; only reads."""
+        trial = self._trial
+        state: RobotPhase = "idle"
+        fault, health, sensed = self._idle_fault, None, self._sensed_at
+        if trial is not None:
+            loop = trial.loop
+            fault = loop.fault or loop.halted
+            state = "running" if loop.running else "ready"
+            health, sensed = loop.last_health, loop.last_reading
+        config = self.config
+        return RobotInfo(
+            robot=config.id,
+            host=HOST,
+            pid=PID,
+            version=agent_version(),
+            protocol=VERSION,
+            driver=config.driver,
+            port=config.port,
+            axes=self._axes,
+            max_speed=config.max_speed,
+            envelope=(config.envelope.lower, config.envelope.upper),
+            resident=True,
+            state="fault" if fault else state,
+            trial="" if trial is None else trial.offer.trial,
+            fault=fault,
+            health=health,
+            sensed_at=sensed,
+            now=self._clock.now(),
+        )
+
+    def _on_offer(self, query: zenoh.Query) -> None:
+        trial = self._trial
+        if trial is None:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            self._offers.put(Inbound(payload, query))
+            return
+        self._answer(query, f"busy: in trial {trial.offer.trial} until it ends")
+
+    def _answer(
+        self, query: zenoh.Query, reason: str, differences: dict[str, str] | None = None
+    ) -> None:
+        reply = OfferReply(
+            robot=self.config.id, accepted=not reason, reason=reason, differences=differences or {}
+        )
+        query.reply(keys.robot_offer(self._fleet, self.config.id), encode(reply))
+        query.drop()  # type: ignore[no-untyped-call]
+
+    def _on_twin(self, sample: zenoh.Sample) -> None:
+        """The twin's token came or went: a trial whose twin goes has lost its operator or the
+        network."""
+        trial = self._trial
+        if trial is None:
+            return
+        if sample.kind == zenoh.SampleKind.PUT:
+            trial.twin_seen = True
+            return
+        if not trial.twin_seen:
+            return
+        if trial.needs_network:
+            trial.ended_by = "the twin left (the trial ended, or the operator or network is lost)"
+        elif self.config.on_network_loss == "stop":
+            trial.ended_by = (
+                'the twin left (the operator or network is lost); on_network_loss = "stop"'
+            )
+        else:
+            return  # finish the transport: the law needs no network
+        trial.loop.stop()
+
+    # --- the caller's thread ------------------------------------------------------------
+
+    def stop(self) -> None:
+        """End the trial under way, if any, and ``run`` (any thread)."""
+        self._stop.set()
+        trial = self._trial
+        if trial is not None:
+            trial.loop.stop()
+
+    def run(self) -> None:
+        """Idle, taking offers, until ``stop``."""
+        offer_key = keys.robot_offer(self._fleet, self.config.id)
+        entities: list[zenoh.Queryable[None] | zenoh.Subscriber[None]] = [
+            self._session.declare_queryable(offer_key, self._on_offer),
+            self._session.liveliness().declare_subscriber(
+                keys.twin(self._fleet, "alive"), self._on_twin
+            ),
+        ]
+        try:
+            while not self._stop.is_set():
+                self._idle_read()
+                try:
+                    item = self._offers.get(timeout=IDLE_PERIOD)
+                except queue.Empty:
+                    continue
+                self._take(item)
+        finally:
+            for entity in entities:
+                entity.undeclare()  # type: ignore[no-untyped-call]
+
+    def _idle_read(self) -> None:
+        """Read the robot at rest; say when its fault changes."""
+        if self._driver is None:
+            return
+        reading = self._driver.read()
+        self._sensed_at = reading.time
+        if reading.fault != self._idle_fault:
+            self._say(f"fault: {reading.fault}" if reading.fault else "fault cleared")
+            self._idle_fault = reading.fault
+
+    def _take(self, item: Inbound) -> None:
+        """Answer one offer, and run its trial when accepted."""
+        try:
+            offer = decode(item.payload, TrialOffer)
+        except MessageError as exc:
+            self._dropped["offer"] += 1
+            self._answer(item.query, str(exc))
+            return
+        verdict = check_offer(offer, self.config)
+        if isinstance(verdict, str):
+            self._say(f"refused trial {offer.trial}: {verdict}")
+            self._answer(item.query, verdict)
+            return
+        if self._idle_fault:
+            self._answer(item.query, f"the robot is in a fault: {self._idle_fault}")
+            return
+        self._run_trial(offer, verdict, item.query)
+
+    def _run_trial(self, offer: TrialOffer, accepted: Accepted, query: zenoh.Query) -> None:
+        """Run one accepted trial to its end; the robot is then at rest."""
+        robot_id, config = self.config.id, self.config
+        lockstep = offer.clock == "lockstep"
+        scenario = accepted.scenario
+        clock = FakeClock() if lockstep else self._clock
+        held = HeldForce() if lockstep else None
+        timeout = SENSE_TIMEOUT * scenario.dt
+        driver: Driver
+        if self._driver is None:
+            forces = held or QueriedForce(
+                self._session, self._fleet, robot_id, timeout, self._dropped
+            )
+            driver = SimDriver(clock, forces, config.max_speed)
+        else:
+            try:
+                self._driver.rehome()
+            except Exception as exc:
+                self._answer(query, f"could not re-home the robot: {exc}")
+                return
+            driver = self._driver
+            if offer.coupling:
+                coupling = QueriedForce(
+                    self._session, self._fleet, robot_id, timeout, self._dropped, "coupling"
+                )
+                driver = Coupled(driver, coupling)
+        with ZenohTransport(self._session, self._fleet, robot_id, lockstep) as transport:
+            loop = AgentLoop(
+                scenario,
+                robot_id,
+                accepted.law,
+                accepted.lambdas,
+                driver,
+                clock,
+                transport,
+                held,
+                self._dropped,
+            )
+            loop.end_on_stop = True
+            loop.until = round((offer.duration + MARGIN) / scenario.dt)
+            needs_network = lockstep or self._driver is None or offer.coupling
+            trial = self._trial = _Trial(offer, loop, needs_network)
+            opening = threading.Timer(OPENING_TIMEOUT, self._no_opening, args=(trial,))
+            opening.daemon = True
+            opening.start()
+            self._answer(query, "", accepted.differences)
+            self._say(f"trial {offer.trial} accepted ({offer.clock}, {accepted.law.kind})")
+            try:
+                if lockstep:
+                    loop.run_lockstep()
+                else:
+                    loop.run_realtime()
+            finally:
+                opening.cancel()
+                driver.stop()
+                self._trial = None
+                self.trials += 1
+        ended = trial.ended_by or (
+            "stopped by the operator" if loop.stopped else "its time is over"
+        )
+        self._say(f"trial {offer.trial} over ({ended}); idle")
+
+    def _no_opening(self, trial: _Trial) -> None:
+        """The opening goal did not come in time: the operator is gone (a timer's thread)."""
+        if not trial.loop.opened:
+            trial.ended_by = f"no opening goal within {OPENING_TIMEOUT:g} s"
+            trial.loop.stop()
+
+    def _say(self, line: str) -> None:
+        print(f"cohesive agent: {self.config.id}: {line}", file=self._log, flush=True)
