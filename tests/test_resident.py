@@ -129,7 +129,9 @@ def test_fleet_lists_every_resident_with_its_state(fleet: Fleet) -> None:
         assert row["pid"] == fleet.processes[robot_id].pid
     done = fleet.run("fleet")
     assert done.returncode == 0
-    assert "ROBOT" in done.stdout and "h1" in done.stdout and "serial" in done.stdout
+    header, *rows = done.stdout.splitlines()[1:]
+    assert header.split()[:3] == ["ROBOT", "HOST", "VERSION"]
+    assert sorted(row.split()[0] for row in rows) == ["h1", "r1", "r2"]
 
 
 def test_trials_run_on_the_same_residents_and_equal_sim(fleet: Fleet) -> None:
@@ -167,7 +169,7 @@ def test_a_second_agent_for_a_present_robot_is_refused(fleet: Fleet) -> None:
     done = fleet.run("agent", "--config", fleet.folder / "r1.toml", timeout=60)
     assert done.returncode == 2
     pid = fleet.processes["r1"].pid
-    assert f"robot r1: another agent for it is already on fleet 'default' (host " in done.stderr
+    assert "robot r1: another agent for it is already on fleet 'default' (host " in done.stderr
     assert f"pid {pid}); end it first" in done.stderr
 
 

@@ -89,7 +89,8 @@ def test_an_offer_the_robot_can_run_is_accepted_with_its_own_facts() -> None:
         "force_scale": "robot.toml 0.5, scenario 1: the robot's own is used",
     }
     soft = check_offer(_offer(), SOFT)
-    assert not isinstance(soft, str) and soft.differences == {}
+    assert not isinstance(soft, str)
+    assert soft.differences == {}
 
 
 @pytest.mark.parametrize(
