@@ -178,3 +178,32 @@ def test_a_trial_never_adopts_an_agent_it_did_not_invite(fleet: Fleet) -> None:
     assert done.returncode == 1
     assert "robot r1 is already on fleet 'default'" in done.stderr
     assert "invite it with --resident r1" in done.stderr
+
+
+def test_residents_that_need_the_twin_stop_and_stay_when_the_operator_dies(fleet: Fleet) -> None:
+    up = subprocess.Popen(
+        [*CLI, "up", str(PAPER), "--resident", "r1,r2", "--duration", "60", "--connect",
+         fleet.endpoint],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + STARTUP
+        while not all(_listing(fleet)[rid]["trial"] for rid in ("r1", "r2")):  # under way
+            assert up.poll() is None, "the trial ended before it ran"
+            assert time.monotonic() < deadline, _listing(fleet)
+            time.sleep(0.2)  # polling the fleet, bounded by the deadline
+    finally:
+        up.kill()
+        up.wait()
+    deadline = time.monotonic() + 10.0
+    while (robots := _listing(fleet)) and {robots[rid]["state"] for rid in ("r1", "r2")} != {
+        "idle"
+    }:
+        assert time.monotonic() < deadline, robots
+        time.sleep(0.2)  # polling the fleet, bounded by the deadline
+    assert set(robots) == {"r1", "r2", "h1"}
+    for robot_id in ("r1", "r2"):
+        assert (
+            "left (the trial ended, or the operator or network is lost)); idle"
+            in (fleet.log(robot_id).splitlines()[-1])
+        )

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 from pathlib import Path
 
@@ -121,3 +122,16 @@ def test_an_offer_beyond_the_robot_is_refused_with_the_reason(
     verdict = check_offer(offer, config)
     assert isinstance(verdict, str)
     assert reason in verdict
+
+
+def test_the_shipped_robot_config_loads_and_states_every_fields_unit() -> None:
+    path = Path(__file__).resolve().parent.parent / "deploy" / "robot.toml"
+    config = load_robot_config(path)
+    assert config.id == "r1"
+    assert config.driver == "serial"
+    lines = [line for line in path.read_text().splitlines() if "=" in line.split("#")[0]]
+    fields = {line.split("=")[0].strip() for line in lines}
+    assert fields == set(RobotConfig.__struct_fields__) - {"envelope"} | {"lower", "upper"}
+    for line in lines:
+        comment = line.partition("#")[2]
+        assert re.search(r"\[[^\]]+\]", comment), f"no [unit] in the comment of: {line}"

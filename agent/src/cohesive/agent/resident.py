@@ -6,8 +6,9 @@ reported (on its info queryable and its log) while no trial runs. An offer (``Tr
 checked against the robot's own limits (``cohesive.agent.offers``) and answered; an accepted one
 re-homes the robot and runs the trial in an ``AgentLoop`` on this thread, with the same law code
 as every agent. The trial ends at a stop command, once its duration from the opening goal is
-over, when its opening goal never comes, or when the network goes: a robot whose law needs the
-twin's force, or that runs in lockstep, stops then; a hardware robot without coupling finishes
+over, when its opening goal never comes, or when the twin or the operator (its token of the
+trial, ``keys.trial_operator``) goes, by the network or not: a robot whose law needs the twin's
+force, or that runs in lockstep, stops then; a hardware robot without coupling finishes
 the transport unless its config says ``on_network_loss = "stop"``. Then the robot stops and the
 agent is idle again, still present.
 
@@ -21,7 +22,8 @@ import queue
 import sys
 import threading
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import partial
 from typing import TextIO
 
 import zenoh
@@ -65,7 +67,8 @@ class _Trial:
     loop: AgentLoop
     needs_network: bool
     """Whether the law needs the twin's force (a soft robot, coupling, lockstep)."""
-    twin_seen: bool = False
+    seen: set[str] = field(default_factory=set)
+    """Of "twin" and "operator", those whose tokens have been seen during the trial."""
     ended_by: str = ""
     """Why the trial ended other than by its stop or duration."""
 
@@ -151,22 +154,27 @@ class ResidentAgent:
         query.drop()  # type: ignore[no-untyped-call]
 
     def _on_twin(self, sample: zenoh.Sample) -> None:
-        """The twin's token came or went: a trial whose twin goes has lost its operator or the
-        network."""
+        """The twin's token came or went."""
         trial = self._trial
-        if trial is None:
+        if trial is not None:
+            self._presence(trial, "twin", sample.kind == zenoh.SampleKind.PUT)
+
+    def _on_operator(self, trial: _Trial, sample: zenoh.Sample) -> None:
+        """The token of the trial's operator came or went."""
+        self._presence(trial, "operator", sample.kind == zenoh.SampleKind.PUT)
+
+    def _presence(self, trial: _Trial, who: str, came: bool) -> None:
+        """The twin or the operator came (``came``) or went: a trial whose twin or operator
+        goes, once seen, has lost it or the network."""
+        if came:
+            trial.seen.add(who)
             return
-        if sample.kind == zenoh.SampleKind.PUT:
-            trial.twin_seen = True
-            return
-        if not trial.twin_seen:
+        if who not in trial.seen or self._trial is not trial:
             return
         if trial.needs_network:
-            trial.ended_by = "the twin left (the trial ended, or the operator or network is lost)"
+            trial.ended_by = f"the {who} left (the trial ended, or the operator or network is lost)"
         elif self.config.on_network_loss == "stop":
-            trial.ended_by = (
-                'the twin left (the operator or network is lost); on_network_loss = "stop"'
-            )
+            trial.ended_by = f'the {who} left (operator or network lost); on_network_loss = "stop"'
         else:
             return  # finish the transport: the law needs no network
         trial.loop.stop()
@@ -274,6 +282,11 @@ class ResidentAgent:
             opening = threading.Timer(OPENING_TIMEOUT, self._no_opening, args=(trial,))
             opening.daemon = True
             opening.start()
+            operator = self._session.liveliness().declare_subscriber(
+                keys.trial_operator(self._fleet, offer.trial),
+                partial(self._on_operator, trial),
+                history=True,
+            )
             self._answer(query, "", accepted.differences)
             self._say(f"trial {offer.trial} accepted ({offer.clock}, {accepted.law.kind})")
             try:
@@ -283,6 +296,7 @@ class ResidentAgent:
                     loop.run_realtime()
             finally:
                 opening.cancel()
+                operator.undeclare()  # type: ignore[no-untyped-call]
                 driver.stop()
                 self._trial = None
                 self.trials += 1

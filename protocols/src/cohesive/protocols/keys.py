@@ -18,6 +18,7 @@ physics for springs whose other end is virtual, not robot-to-robot communication
 | twin/status | twin → launcher | TwinStatus |
 | twin/command | launcher → twin (query) | Command → CommandReply |
 | twin/alive | twin (liveliness token) | presence |
+| trial/<trial>/operator | launcher (liveliness token) | a resident trial's operator |
 
 ``whole_fleet`` matches every key of a fleet (what a recorder subscribes to), and
 ``message_type`` says which struct a published key carries, as in the table.
@@ -108,6 +109,11 @@ def sensed_robot_of(key: str) -> str | None:
     if len(parts) == 5 and parts[0] == ROOT and parts[2:4] == ["twin", "sense"]:
         return parts[4]
     return None
+
+
+def trial_operator(fleet: str, trial: str) -> str:
+    """The liveliness token a launcher holds while it runs ``trial`` with resident robots."""
+    return f"{ROOT}/{fleet}/trial/{trial}/operator"
 
 
 def whole_fleet(fleet: str) -> str:

@@ -12,7 +12,7 @@ from typing import Any, Literal, TypeVar
 
 import msgspec
 
-from cohesive.protocols.names import RobotId
+from cohesive.protocols.names import RobotId, TrialId
 from cohesive.protocols.scenario import LawKind
 
 VERSION = 1
@@ -156,8 +156,9 @@ class TrialOffer(Message, frozen=True, kw_only=True):
     """An operator's invitation to a resident agent (``cohesive agent --config``) to run one
     trial; the agent checks it against its own limits and answers an OfferReply."""
 
-    trial: str
-    """The trial's id, unique per run of ``cohesive up``."""
+    trial: TrialId
+    """The trial's id, unique per run of ``cohesive up``; the operator's liveliness token of the
+    trial is under it (``keys.trial_operator``)."""
     scenario: str
     """The scenario file's text (TOML)."""
     sha256: str

@@ -13,6 +13,9 @@ KEY_NAME = r"^[A-Za-z0-9_-]{1,64}$"
 RobotId = Annotated[str, msgspec.Meta(pattern=KEY_NAME)]
 """A robot's id, as the scenario names it and every message carries it."""
 
+TrialId = Annotated[str, msgspec.Meta(pattern=KEY_NAME)]
+"""A trial's id (``cohesive up`` makes one per run); it stands in the operator's key."""
+
 RESERVED = re.compile(r"^(twin|router|ca|all|none|(operator|observer)(-\d+)?)$")
 """Names a robot may not have: the twin's and the router's (keys, replies and identities), the
 fleet's CA files, the words of ``--agents all|none``, and the operators' and observers'

@@ -9,6 +9,7 @@ another refused are released by the launcher's closing stop. Called from the lau
 from __future__ import annotations
 
 import dataclasses
+import re
 import secrets
 import time
 from collections.abc import Callable
@@ -71,7 +72,8 @@ def discover(
 def trial_offer(plan: Plan, duration: float) -> TrialOffer:
     """The offer of ``plan``'s trial; ``duration`` [s] from the opening goal."""
     text = Path(plan.scenario_path).read_text(encoding="utf-8")
-    trial = f"{plan.scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}-{secrets.token_hex(3)}"
+    name = re.sub(r"[^A-Za-z0-9_-]", "-", plan.scenario.name)[:32]
+    trial = f"{name}-{time.strftime('%Y%m%d-%H%M%S')}-{secrets.token_hex(3)}"
     return TrialOffer(
         trial=trial,
         scenario=text,

@@ -471,6 +471,8 @@ class Launcher:
             ports.update(self._start_emulator(logs))
         if plan.resident:
             offer = invitations.trial_offer(plan, _offered_duration(plan))
+            operator_key = keys.trial_operator(self.fleet, offer.trial)
+            self._entities.append(session.liveliness().declare_token(operator_key))
             try:
                 invitations.invite(session, self.fleet, plan, offer, self.progress, self.announce)
             except invitations.InvitationError as exc:

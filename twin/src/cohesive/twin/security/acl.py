@@ -5,11 +5,13 @@ certificate's common name (mTLS). Each role may do its part of ``cohesive.protoc
 table and nothing else:
 
 - robot rK: put its own state and health; hold its own command, info and offer queryables and
-  liveliness token; ask who holds its own id (token and info); watch the twin's presence;
+  liveliness token; ask who holds its own id (token and info); watch the twin's and the
+  trials' operators' presence;
   query ``twin/sense/rK`` only; subscribe to tick and its own keys.
 - twin: put tick, snapshot and status; hold the sense queryables, its command queryable (and
   those of the robots it simulates) and its token; subscribe to robot states and presence.
-- operator: query robot and twin commands and make trial offers; an observer's rights.
+- operator: query robot and twin commands, make trial offers and hold a trial's token; an
+  observer's rights.
 - observer: subscribe to everything, watch presence and ask robots for their info; no put, no
   command query, no queryable, no token.
 
@@ -123,6 +125,7 @@ def robot_grants(fleet: str, robot_id: str) -> list[Grant]:
     heard = (keys.twin(fleet, "tick"), keys.robot(fleet, robot_id, "**"))
     alive = keys.robot_alive(fleet, robot_id)
     twin_alive = keys.twin(fleet, "alive")
+    operators = keys.trial_operator(fleet, "*")
     return [
         *publishing(fleet, [keys.robot_state(fleet, robot_id), keys.robot_health(fleet, robot_id)]),
         *serving("command", [command], [command, keys.every_robot(fleet, "command")]),
@@ -131,8 +134,13 @@ def robot_grants(fleet: str, robot_id: str) -> list[Grant]:
         Grant("alive", "ingress", ("liveliness_token",), (alive,)),
         Grant("others", "ingress", ("liveliness_query", "query"), (alive, info)),
         Grant("others-answer", "egress", ("liveliness_token", "reply"), (alive, info)),
-        Grant("twin", "ingress", ("declare_liveliness_subscriber",), (twin_alive,)),
-        Grant("twin-present", "egress", ("liveliness_token",), (twin_alive,)),
+        Grant(
+            "presence",
+            "ingress",
+            ("declare_liveliness_subscriber", "liveliness_query"),
+            (twin_alive, operators),
+        ),
+        Grant("present", "egress", ("liveliness_token",), (twin_alive, operators)),
         Grant("sense", "ingress", ("query",), (sense,)),
         Grant("sensed", "egress", ("reply",), (sense,)),
         Grant("subscribe", "ingress", ("declare_subscriber",), heard),
@@ -173,7 +181,12 @@ def operator_grants(fleet: str) -> list[Grant]:
         keys.twin(fleet, "command"),
         keys.every_robot(fleet, "offer"),
     )
-    return [*watching(fleet), Grant("command", "ingress", ("query",), commands)]
+    operators = (keys.trial_operator(fleet, "*"),)
+    return [
+        *watching(fleet),
+        Grant("command", "ingress", ("query",), commands),
+        Grant("operating", "ingress", ("liveliness_token",), operators),
+    ]
 
 
 def observer_grants(fleet: str) -> list[Grant]:
