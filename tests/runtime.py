@@ -21,7 +21,7 @@ from cohesive.twin.metrics import TrialMetrics
 RT_PRIORITY = 10
 """SCHED_FIFO priority of the real-time trials' control processes (CI runs as root): a trial
 measures the control system, not the stalls other processes on a 2-core machine cause."""
-RT_FLAGS = ["--rt-priority", str(RT_PRIORITY)]
+RT_FLAGS = ["--realtime-priority", str(RT_PRIORITY)]
 """The flag that gives a command's control processes RT_PRIORITY."""
 ATTEMPTS = 4
 """Real-time trials run until one was not stalled, at most this many."""

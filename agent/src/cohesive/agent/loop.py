@@ -27,6 +27,7 @@ from cohesive.agent.controller import Controller, SourceFilter
 from cohesive.agent.drivers import Driver, HeldForce, Reading
 from cohesive.agent.envelope import Envelope
 from cohesive.agent.motion import Motion
+from cohesive.agent.service import Notifier
 from cohesive.agent.transport import Inbound, Transport
 from cohesive.agent.validation import (
     goal_problem,
@@ -87,6 +88,7 @@ class AgentLoop:
         transport: Transport,
         held_force: HeldForce | None = None,
         dropped: Counter[str] | None = None,
+        notifier: Notifier | None = None,
     ) -> None:
         robot = next(r for r in scenario.robots if r.id == robot_id)
         self.scenario = scenario
@@ -104,6 +106,8 @@ class AgentLoop:
         self.clock = clock
         self.transport = transport
         self._held_force = held_force
+        self.notifier = notifier or Notifier()
+        """Told once per update (lockstep: every wake of the loop's thread) that the loop lives."""
         self.stop_event = threading.Event()
         self.running = False
         self.opened = False
@@ -346,6 +350,7 @@ class AgentLoop:
                 self._handle_command(item)
             self._update(self.steps, self.driver.read(), deadline + dt)
             self._maybe_health()
+            self.notifier.beat()
             index += 1
 
     def run_lockstep(self, poll: float = 0.1) -> None:
@@ -364,6 +369,7 @@ class AgentLoop:
                     for item in items:
                         self._handle_command(item)
                     self._maybe_health()
+                self.notifier.beat()
         finally:
             with self._lock:
                 self._ticking = False

@@ -74,6 +74,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     from cohesive.agent.scheduling import apply_rt_priority
     from cohesive.agent.sensing import QueriedForce
     from cohesive.agent.serial_driver import LinkConfig, SerialDriver
+    from cohesive.agent.service import Notifier
     from cohesive.agent.transport import ZenohTransport
     from cohesive.protocols.errors import UserError
     from cohesive.protocols.scenario import load_scenario
@@ -96,7 +97,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     law = check_law(scenario.law, lambdas, scenario.dt, file_origins(args.scenario), args.law)
     options = network_options(args, args.robot)
     lockstep = args.clock == "lockstep"
-    apply_rt_priority(args.rt_priority)
+    apply_rt_priority(args.rt_priority, lock_memory=True)
     with open_session(options, "client") as session:
         clock = FakeClock() if lockstep else MonotonicClock()
         held = HeldForce() if lockstep else None
@@ -120,11 +121,22 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             ZenohTransport(session, options.fleet, args.robot, lockstep) as transport,
             driver,
         ):
+            notifier = Notifier.from_environment()
             loop = AgentLoop(
-                scenario, args.robot, law, lambdas, driver, clock, transport, held, dropped
+                scenario,
+                args.robot,
+                law,
+                lambdas,
+                driver,
+                clock,
+                transport,
+                held,
+                dropped,
+                notifier,
             )
             loop.opened = not args.opening_goal
             transport.announce()
+            notifier.ready(f"{args.robot} ({args.driver}, {args.clock}): at rest")
             print(
                 f"cohesive agent: {args.robot} ({args.driver}, {args.clock}) on fleet "
                 f"{options.fleet!r}: at rest, waiting for a start command (cohesive up)",
@@ -137,4 +149,5 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
                     loop.run_lockstep()
                 else:
                     loop.run_realtime()
+            notifier.stopping(f"{args.robot}: stopping the robot and closing the session")
     return 0
