@@ -16,6 +16,7 @@ hung loop stops the pings, and systemd notices within WatchdogSec. Outside syste
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 import time
@@ -56,10 +57,8 @@ class Notifier:
         sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
 
         def send(message: bytes) -> None:
-            try:
+            with contextlib.suppress(OSError):  # systemd gone or its queue full: carry on
                 sock.sendto(message, target)
-            except OSError:
-                pass  # systemd gone or its queue full: the service must not die of its monitor
 
         return cls(send, watchdog_interval(environ))
 
