@@ -1,8 +1,11 @@
-"""--rt-priority: an agent runs its loop and Zenoh's threads under SCHED_FIFO at the priority
-given; a thread started under ``rt_priority_for_new_threads`` keeps it while its starter gets
-its own policy back; out-of-range or refused priorities are one-line errors (exit code 2).
-The tests read the policies from the kernel (``/proc/PID/task/TID/stat``, ``sched_getscheduler``),
-not from the code under test. CI runs as root, which may use SCHED_FIFO."""
+"""--realtime-priority (or its former name --rt-priority): an agent runs its loop and Zenoh's
+threads under SCHED_FIFO at the priority given, with its memory locked; a thread started under
+``rt_priority_for_new_threads`` keeps it while its starter gets its own policy back;
+out-of-range or refused priorities, and a refused memory lock, are one-line errors (exit code 2).
+The tests read the policies and the locked memory from the kernel (``/proc/PID/task/TID/stat``,
+``/proc/PID/status``, ``sched_getscheduler``), not from the code under test. CI runs as root,
+which may use SCHED_FIFO and lock memory; the refusals come from an agent started without root's
+capabilities (setpriv), which the kernel checks for both."""
 
 from __future__ import annotations
 
@@ -34,12 +37,23 @@ def _thread_policies(pid: int) -> dict[str, set[int]]:
     return found
 
 
-def test_an_agent_runs_its_loop_and_zenoh_under_sched_fifo() -> None:
+def _status_kib(pid: int, field: str) -> int:
+    """A ``kB`` field of /proc/PID/status (VmRSS, VmLck, …) [KiB]."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith(f"{field}:"):
+            return int(line.split()[1])
+    raise AssertionError(f"no {field} in /proc/{pid}/status")
+
+
+@pytest.mark.parametrize("flag", ["--realtime-priority", "--rt-priority"])
+def test_an_agent_runs_its_loop_and_zenoh_under_sched_fifo_with_its_memory_locked(
+    flag: str,
+) -> None:
     endpoint = free_endpoint()
     with open_session(NetworkOptions(listen=(endpoint,)), "router"):
         agent = subprocess.Popen(
             [sys.executable, "-m", "cohesive.cli", "agent", PAPER, "--robot", "r1", "--connect",
-             endpoint, "--rt-priority", str(RT_PRIORITY)],
+             endpoint, flag, str(RT_PRIORITY)],
             stdin=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
         try:
@@ -53,6 +67,8 @@ def test_an_agent_runs_its_loop_and_zenoh_under_sched_fifo() -> None:
             assert zenoh_threads, policies
             for name in zenoh_threads:
                 assert policies[name] == {os.SCHED_FIFO}, (name, policies)
+            locked, resident = _status_kib(agent.pid, "VmLck"), _status_kib(agent.pid, "VmRSS")
+            assert locked >= resident, (locked, resident)
         finally:
             agent.terminate()
             agent.wait(TIMEOUT)
@@ -79,17 +95,44 @@ def test_threads_started_inside_keep_the_policy_and_the_starter_gets_its_own_bac
     assert after == before
 
 
-@pytest.mark.parametrize("priority", [0, 100, -5])
-def test_a_priority_out_of_range_is_one_line_with_exit_code_2(priority: int) -> None:
+@pytest.mark.parametrize(("flag", "priority"), [("--realtime-priority", 0),
+    ("--realtime-priority", 100), ("--rt-priority", -5)])  # fmt: skip
+def test_a_priority_out_of_range_is_one_line_with_exit_code_2(flag: str, priority: int) -> None:
     done = subprocess.run(
-        [sys.executable, "-m", "cohesive.cli", "agent", PAPER, "--robot", "r1", "--rt-priority",
+        [sys.executable, "-m", "cohesive.cli", "agent", PAPER, "--robot", "r1", flag,
          str(priority)],
         capture_output=True, text=True, timeout=TIMEOUT,
     )  # fmt: skip
     assert done.returncode == 2
     assert done.stderr.splitlines() == [
-        f"cohesive agent: error: --rt-priority: {priority} is out of range; use 1–99"
+        f"cohesive agent: error: --realtime-priority: {priority} is out of range; use 1–99"
     ]
+
+
+@pytest.mark.parametrize(
+    ("capabilities", "error"),
+    [
+        ("-all", "not permitted to use SCHED_FIFO; run as root, grant CAP_SYS_NICE or raise "
+         f"RLIMIT_RTPRIO to {RT_PRIORITY} (systemd: LimitRTPRIO={RT_PRIORITY})"),
+        ("-all,+sys_nice", "not permitted to lock memory (Cannot allocate memory); run as root, "
+         "grant CAP_IPC_LOCK or raise RLIMIT_MEMLOCK (systemd: LimitMEMLOCK=infinity)"),
+    ],
+)  # fmt: skip
+def test_an_agent_without_the_privilege_says_so_in_one_line(capabilities: str, error: str) -> None:
+    """Root without CAP_SYS_NICE may not use SCHED_FIFO beyond RLIMIT_RTPRIO (0 here), and
+    without CAP_IPC_LOCK may not lock more than RLIMIT_MEMLOCK (8 MiB here; an agent maps far
+    more)."""
+    done = subprocess.run(
+        ["prlimit", "--rtprio=0", f"--memlock={8 << 20}", "setpriv",
+         f"--bounding-set={capabilities}", "--inh-caps=-all", sys.executable, "-m",
+         "cohesive.cli", "agent", PAPER, "--robot", "r1", "--realtime-priority",
+         str(RT_PRIORITY), "--connect", free_endpoint()],
+        capture_output=True, text=True, timeout=TIMEOUT,
+    )  # fmt: skip
+    assert (done.returncode, done.stderr.splitlines()) == (
+        2,
+        [f"cohesive agent: error: --realtime-priority: {error}"],
+    )
 
 
 def test_a_refused_priority_says_what_would_permit_it(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -100,7 +143,7 @@ def test_a_refused_priority_says_what_would_permit_it(monkeypatch: pytest.Monkey
     with pytest.raises(UserError) as refused:
         apply_rt_priority(20)
     assert str(refused.value) == (
-        "--rt-priority: not permitted to use SCHED_FIFO; run as root, grant CAP_SYS_NICE or "
+        "--realtime-priority: not permitted to use SCHED_FIFO; run as root, grant CAP_SYS_NICE or "
         "raise RLIMIT_RTPRIO to 20 (systemd: LimitRTPRIO=20)"
     )
 
