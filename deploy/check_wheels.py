@@ -55,7 +55,7 @@ def install(
     done = subprocess.run(
         [uv, "pip", "install", "--requirements", str(requirements), "--target", str(target),
          "--python-platform", platform, "--python-version", python, "--only-binary", ":all:",
-         "--quiet"],
+         "--no-compile-bytecode", "--quiet"],
         capture_output=True, text=True, cwd=ROOT,
     )  # fmt: skip
     if done.returncode != 0:
