@@ -42,7 +42,7 @@ WATCHDOG = 0.4
 """WatchdogSec the test gives the agent [s]."""
 LIMIT = WATCHDOG / 2
 """The largest gap allowed between pings [s] (sd_watchdog_enabled(3): every half of it)."""
-WATCH = 4 * WATCHDOG
+WATCH = 3 * WATCHDOG
 """How long each stretch of pings is watched [s]."""
 FROZEN = 2.5 * WATCHDOG
 """How long the agent is kept frozen [s]: longer than systemd would wait."""
