@@ -12,8 +12,9 @@ force, or that runs in lockstep, stops then; a hardware robot without coupling f
 the transport unless its config says ``on_network_loss = "stop"``. Then the robot stops and the
 agent is idle again, still present.
 
-Threading: ``run`` and every trial run on the caller's thread. Zenoh callbacks only queue an
-offer, answer a busy one, or set events; ``describe`` only reads.
+Its loop pings systemd's watchdog (``cohesive.agent.service``) idle as in a trial, so a hung
+loop is caught either way. Threading: ``run`` and every trial run on the caller's thread. Zenoh
+callbacks only queue an offer, answer a busy one, or set events; ``describe`` only reads.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from cohesive.agent.loop import AgentLoop
 from cohesive.agent.offers import Accepted, check_offer
 from cohesive.agent.presence import HOST, PID, agent_version
 from cohesive.agent.sensing import QueriedForce
+from cohesive.agent.service import Notifier
 from cohesive.agent.transport import Inbound, ZenohTransport
 from cohesive.protocols import keys
 from cohesive.protocols.messages import (
@@ -84,6 +86,7 @@ class ResidentAgent:
         fleet: str,
         driver: Driver | None,
         dropped: Counter[str],
+        notifier: Notifier | None = None,
         axes: int = 3,
         log: TextIO = sys.stderr,
     ) -> None:
@@ -92,6 +95,7 @@ class ResidentAgent:
         self._fleet = fleet
         self._driver = driver
         self._dropped = dropped
+        self._notifier = notifier or Notifier()
         self._axes = axes
         self._log = log
         self._clock = MonotonicClock()
@@ -200,6 +204,7 @@ class ResidentAgent:
         try:
             while not self._stop.is_set():
                 self._idle_read()
+                self._notifier.beat()
                 try:
                     item = self._offers.get(timeout=IDLE_PERIOD)
                 except queue.Empty:
@@ -274,6 +279,7 @@ class ResidentAgent:
                 transport,
                 held,
                 self._dropped,
+                self._notifier,
             )
             loop.end_on_stop = True
             loop.until = round((offer.duration + MARGIN) / scenario.dt)

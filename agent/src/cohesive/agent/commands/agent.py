@@ -128,12 +128,14 @@ def _run_resident(args: argparse.Namespace) -> int:
     from cohesive.agent.resident import ResidentAgent
     from cohesive.agent.scheduling import apply_rt_priority
     from cohesive.agent.serial_driver import LinkConfig, SerialDriver
+    from cohesive.agent.service import Notifier
     from cohesive.protocols.robot_config import load_robot_config
     from cohesive.protocols.session import network_options, open_when_routed
 
     config = load_robot_config(args.config)
     options = network_options(args, config.id)
-    apply_rt_priority(args.rt_priority)
+    apply_rt_priority(args.rt_priority, lock_memory=True)
+    notifier = Notifier.from_environment()
     dropped: Counter[str] = Counter()
     driver: Driver | None = None
     if config.driver == "serial":
@@ -155,10 +157,11 @@ def _run_resident(args: argparse.Namespace) -> int:
         if driver is not None:
             driver.connect()
         try:
-            resident = ResidentAgent(config, session, options.fleet, driver, dropped)
+            resident = ResidentAgent(config, session, options.fleet, driver, dropped, notifier)
             with Presence(session, options.fleet, config.id, resident.describe) as presence:
                 presence.announce()
                 where = f"serial on {config.port}" if config.port else "sim"
+                notifier.ready(f"{config.id} (resident, {where}): idle")
                 print(
                     f"cohesive agent: {config.id} (resident, {where}) on fleet {options.fleet!r}: "
                     f"idle, waiting for a trial (cohesive up --resident {config.id})",
@@ -168,6 +171,7 @@ def _run_resident(args: argparse.Namespace) -> int:
                 gc.freeze()  # what start-up allocated is never collected: shorter pauses
                 with stop_on_signals(resident.stop):
                     resident.run()
+                notifier.stopping(f"{config.id}: stopping the robot and closing the session")
         finally:
             if driver is not None:
                 driver.close()
@@ -188,6 +192,7 @@ def _run_scenario(args: argparse.Namespace) -> int:
     from cohesive.agent.scheduling import apply_rt_priority
     from cohesive.agent.sensing import QueriedForce
     from cohesive.agent.serial_driver import LinkConfig, SerialDriver
+    from cohesive.agent.service import Notifier
     from cohesive.agent.transport import ZenohTransport
     from cohesive.protocols.errors import UserError
     from cohesive.protocols.scenario import load_scenario
@@ -210,7 +215,7 @@ def _run_scenario(args: argparse.Namespace) -> int:
     law = check_law(scenario.law, lambdas, scenario.dt, file_origins(args.scenario), args.law)
     options = network_options(args, args.robot)
     lockstep = args.clock == "lockstep"
-    apply_rt_priority(args.rt_priority)
+    apply_rt_priority(args.rt_priority, lock_memory=True)
     with open_session(options, "client") as session:
         clock = FakeClock() if lockstep else MonotonicClock()
         held = HeldForce() if lockstep else None
@@ -234,13 +239,24 @@ def _run_scenario(args: argparse.Namespace) -> int:
             ZenohTransport(session, options.fleet, args.robot, lockstep) as transport,
             driver,
         ):
+            notifier = Notifier.from_environment()
             loop = AgentLoop(
-                scenario, args.robot, law, lambdas, driver, clock, transport, held, dropped
+                scenario,
+                args.robot,
+                law,
+                lambdas,
+                driver,
+                clock,
+                transport,
+                held,
+                dropped,
+                notifier,
             )
             loop.opened = not args.opening_goal
             describe = scenario_agent_info(loop, args.driver, args.port or "")
             with Presence(session, options.fleet, args.robot, describe) as presence:
                 presence.announce()
+                notifier.ready(f"{args.robot} ({args.driver}, {args.clock}): at rest")
                 print(
                     f"cohesive agent: {args.robot} ({args.driver}, {args.clock}) on fleet "
                     f"{options.fleet!r}: at rest, waiting for a start command (cohesive up)",
@@ -253,4 +269,5 @@ def _run_scenario(args: argparse.Namespace) -> int:
                         loop.run_lockstep()
                     else:
                         loop.run_realtime()
+                notifier.stopping(f"{args.robot}: stopping the robot and closing the session")
     return 0
