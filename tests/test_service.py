@@ -115,17 +115,22 @@ def _gaps(times: list[float]) -> list[float]:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("clock", ["realtime", "lockstep"])
+@pytest.mark.parametrize("mode", ["realtime", "lockstep", "resident"])
 def test_the_agent_pings_the_watchdog_from_its_loop_and_not_when_frozen(
-    systemd: _FakeSystemd, clock: str
+    systemd: _FakeSystemd, mode: str, tmp_path: Path
 ) -> None:
+    """A scenario's agent in either clock, and a resident agent idle between trials."""
+    config = tmp_path / "r1.toml"
+    config.write_text('id = "r1"\ndriver = "sim"\n')
+    robot = ["--config", str(config)] if mode == "resident" else [PAPER, "--robot", "r1"]
+    clock = [] if mode == "resident" else ["--clock", mode]
     endpoint = free_endpoint()
     env = {**os.environ, "NOTIFY_SOCKET": systemd.path, "WATCHDOG_USEC": str(int(WATCHDOG * 1e6))}
     env.pop("WATCHDOG_PID", None)
     with open_session(NetworkOptions(listen=(endpoint,)), "router"):
         agent = subprocess.Popen(
-            [sys.executable, "-m", "cohesive.cli", "agent", PAPER, "--robot", "r1", "--clock",
-             clock, "--connect", endpoint, *RT_FLAGS],
+            [sys.executable, "-m", "cohesive.cli", "agent", *robot, *clock, "--connect",
+             endpoint, *RT_FLAGS],
             env=env, stdin=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
         try:
