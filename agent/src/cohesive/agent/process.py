@@ -15,6 +15,7 @@ A command started by a user has no PARENT_FD and behaves as before.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import stat
@@ -23,12 +24,15 @@ import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from types import FrameType
-from typing import Any
+from typing import Any, TextIO
 
 from cohesive.protocols.errors import UserError
 
 PARENT_FD = "COHESIVE_PARENT_FD"
 """Environment variable: the descriptor of the read end of the launcher's lifeline."""
+READY_FD = "COHESIVE_READY_FD"
+"""Environment variable: the descriptor of the write end of a pipe on which the launcher waits
+for this process's ready line (``say_ready``)."""
 ORPHAN_GRACE = 1.5
 """Seconds a child whose launcher is gone gets to end by its SIGTERM path before it exits
 without cleanup: the whole trial is gone within 2 s."""
@@ -80,16 +84,36 @@ def give_up_after(limit: float, name: str) -> threading.Timer:
     return timer
 
 
-def lifeline_popen() -> dict[str, Any]:
+def lifeline_popen(ready: int | None = None) -> dict[str, Any]:
     """Keyword arguments for ``subprocess.Popen``/``run`` that make the child end with this
     process (any thread may call it). The write end never leaves this process: its descriptors
-    are not inheritable, and ``pass_fds`` passes only the read end."""
+    are not inheritable, and ``pass_fds`` passes only the read end. ``ready``: the write end of
+    a pipe the child says its ready line on (``say_ready``); close it here once started."""
     global _lifeline
     with _lifeline_lock:
         if _lifeline is None:
             _lifeline = os.pipe()
         read_end = _lifeline[0]
-    return {"pass_fds": (read_end,), "env": {**os.environ, PARENT_FD: str(read_end)}}
+    env = {**os.environ, PARENT_FD: str(read_end)}
+    if ready is None:
+        return {"pass_fds": (read_end,), "env": env}
+    return {"pass_fds": (read_end, ready), "env": {**env, READY_FD: str(ready)}}
+
+
+def say_ready(line: str, out: TextIO) -> None:
+    """Print ``line`` on ``out``; for a process a launcher waits on (READY_FD set), also write
+    it on that pipe and close it, so the launcher wakes at once instead of polling a log."""
+    out.write(f"{line}\n")
+    out.flush()
+    value = os.environ.pop(READY_FD, None)
+    if value is None:
+        return
+    with contextlib.suppress(ValueError, OSError):  # a launcher gone, or no such pipe
+        fd = int(value)
+        try:
+            os.write(fd, f"{line}\n".encode())
+        finally:
+            os.close(fd)
 
 
 def end_with_parent(name: str) -> None:

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import os
+import select
 import signal
 import subprocess
 import sys
@@ -170,20 +172,30 @@ class Plan:
 
 
 class Child:
-    """A child process with its log file; it ends with this process (``lifeline_popen``)."""
+    """A child process with its log file; it ends with this process (``lifeline_popen``).
+    ``ready``: it says a ready line (``say_ready``) on a pipe that ``wait_for_line`` reads."""
 
-    def __init__(self, name: str, argv: list[str], logs: Path) -> None:
+    def __init__(self, name: str, argv: list[str], logs: Path, ready: bool = False) -> None:
         self.name = name
         self.log = logs / f"{name}.log"
+        self.ready: int | None = None
+        """The read end of the child's ready pipe, until ``wait_for_line`` closes it."""
+        write_end = None
+        if ready:
+            self.ready, write_end = os.pipe()
         handle = self.log.open("wb")
-        self.process = subprocess.Popen(
-            argv,
-            stdin=subprocess.DEVNULL,
-            stdout=handle,
-            stderr=subprocess.STDOUT,
-            **lifeline_popen(),
-        )
-        handle.close()
+        try:
+            self.process = subprocess.Popen(
+                argv,
+                stdin=subprocess.DEVNULL,
+                stdout=handle,
+                stderr=subprocess.STDOUT,
+                **lifeline_popen(write_end),
+            )
+        finally:
+            handle.close()
+            if write_end is not None:
+                os.close(write_end)
 
     def tail(self, lines: int = 5) -> str:
         """The last lines the child printed."""
@@ -203,28 +215,40 @@ class Child:
 
 
 def wait_for_line(child: Child, ready: str) -> str:
-    """What follows ``ready`` on the first line of ``child``'s log that is ``ready`` or starts
-    with it and a space, waiting up to STARTUP_TIMEOUT; LaunchError when the child exits first
-    or the time runs out."""
+    """What follows ``ready`` in the line ``child`` says it is ready with (``say_ready``), when
+    the line is ``ready`` or starts with it and a space, waiting up to STARTUP_TIMEOUT on its
+    ready pipe; LaunchError when the child exits, or closes the pipe, first, or the time runs
+    out."""
+    assert child.ready is not None, "a Child started with ready=True"
     deadline = time.monotonic() + STARTUP_TIMEOUT
-    while True:
-        lines = child.log.read_text(encoding="utf-8", errors="replace").split("\n")
-        found = next((line for line in lines if f"{line} ".startswith(f"{ready} ")), None)
-        if found is not None:
-            return found.removeprefix(ready).strip()
-        code = child.process.poll()
-        if code is not None:
-            raise LaunchError(f"the {child.name} exited (code {code}): {child.tail()}")
-        if time.monotonic() > deadline:
-            raise LaunchError(f"timed out after {STARTUP_TIMEOUT:g} s waiting for the {child.name}")
-        time.sleep(0.05)  # polling the child's log, bounded by STARTUP_TIMEOUT
+    said = b""
+    try:
+        while b"\n" not in said:
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([child.ready], [], [], left)[0]:
+                raise LaunchError(
+                    f"timed out after {STARTUP_TIMEOUT:g} s waiting for the {child.name}"
+                )
+            chunk = os.read(child.ready, 4096)
+            if not chunk:
+                code = child.process.wait(GRACE) if child.process.poll() is None else None
+                code = child.process.returncode if code is None else code
+                raise LaunchError(f"the {child.name} exited (code {code}): {child.tail()}")
+            said += chunk
+    finally:
+        os.close(child.ready)
+        child.ready = None
+    line = said.decode("utf-8", errors="replace").split("\n")[0]
+    if f"{line} ".startswith(f"{ready} "):
+        return line.removeprefix(ready).strip()
+    raise LaunchError(f"the {child.name} said {line!r}, not {ready!r}")
 
 
 def start_viewer(argv: list[str], logs: Path, flag: str) -> tuple[Child, str]:
     """Start ``cohesive view`` (``argv``) and wait for its URL. A mistake the viewer reports
     (exit code VIEWER_MISTAKE: its port taken, say) is a UserError naming ``flag``; any other
     failure a LaunchError. The viewer is ended when it does not come up."""
-    child = Child("viewer", argv, logs)
+    child = Child("viewer", argv, logs, ready=True)
     try:
         return child, wait_for_line(child, VIEWER_READY)
     except LaunchError:
@@ -626,7 +650,7 @@ class Launcher:
 
     def _start_until(self, name: str, argv: list[str], logs: Path, ready: str) -> str:
         """Start a helper process, wait for its ``ready`` line, and return the rest of it."""
-        child = Child(name, argv, logs)
+        child = Child(name, argv, logs, ready=True)
         self.children.append(child)
         return wait_for_line(child, ready)
 

@@ -49,7 +49,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     """Run ``cohesive emulate`` until SIGINT or SIGTERM; returns the exit code."""
     import threading
 
-    from cohesive.agent.process import stop_on_signals
+    from cohesive.agent.process import say_ready, stop_on_signals
     from cohesive.agent.scheduling import apply_rt_priority
     from cohesive.protocols.hardware import load_rig
     from cohesive.protocols.scenario import load_scenario
@@ -66,8 +66,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         with Emulator(scenario, robots, links, rig, args.seed) as emulator:
             for robot_id, port in emulator.ports.items():
                 out.write(f"{robot_id} {port}\n")
-            out.write("ready\n")
-            out.flush()
+            say_ready("ready", out)
             with stop_on_signals(done.set):
                 done.wait()
             stats = emulator.stats()

@@ -76,7 +76,7 @@ def _record(args: argparse.Namespace) -> int:
     import threading
     import time
 
-    from cohesive.agent.process import interrupt_on_sigterm, stop_on_signals
+    from cohesive.agent.process import interrupt_on_sigterm, say_ready, stop_on_signals
     from cohesive.protocols.errors import UserError
     from cohesive.protocols.scenario import load_scenario
     from cohesive.protocols.session import network_options, open_session
@@ -99,11 +99,10 @@ def _record(args: argparse.Namespace) -> int:
                 started = time.monotonic()
                 try:
                     recorder.start()
-                    print(
+                    say_ready(
                         f"cohesive record: recording {recorder.key} to {path}; "
                         "Ctrl-C or SIGTERM ends it",
-                        file=sys.stderr,
-                        flush=True,
+                        sys.stderr,
                     )
                     with stop_on_signals(done.set):
                         done.wait()

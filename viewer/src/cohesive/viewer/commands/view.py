@@ -79,7 +79,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
 
     import viser
 
-    from cohesive.agent.process import interrupt_on_sigterm, stop_on_signals
+    from cohesive.agent.process import interrupt_on_sigterm, say_ready, stop_on_signals
     from cohesive.protocols.errors import UserError
     from cohesive.protocols.scenario import load_scenario
     from cohesive.viewer.app import Viewer
@@ -97,8 +97,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             if note:
                 print(f"cohesive view: {note}", file=sys.stderr, flush=True)
             viewer = Viewer(server, source.fleet, source.title, source.playback)
-            out.write(f"cohesive view: serving {url(args.host, server.get_port())}\n")
-            out.flush()
+            say_ready(f"cohesive view: serving {url(args.host, server.get_port())}", out)
             with stop_on_signals(stop.set):
                 viewer.run(source.pump, stop)
         finally:
