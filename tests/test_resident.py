@@ -16,6 +16,10 @@ from typing import Any
 
 import pytest
 
+from cohesive.agent.offers import scenario_digest
+from cohesive.protocols import keys
+from cohesive.protocols.messages import OfferReply, TrialOffer, decode, encode
+from cohesive.protocols.session import NetworkOptions, open_session
 from tests.conftest import PAPER
 from tests.runtime import free_endpoint
 
@@ -90,6 +94,20 @@ def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fleet]:
             except subprocess.TimeoutExpired:
                 process.kill()
                 process.wait()
+
+
+def _offer_now(fleet: Fleet, robot_id: str) -> tuple[bool, str]:
+    """Offer the paper's lockstep trial to ``robot_id`` straight over Zenoh: (accepted, reason)."""
+    offer = TrialOffer(
+        trial="direct", scenario=PAPER.read_text(), sha256=scenario_digest(PAPER.read_text()),
+        clock="lockstep", law="dsr", duration=1.0,
+    )  # fmt: skip
+    with open_session(NetworkOptions(connect=(fleet.endpoint,)), "client") as session:
+        replies = list(
+            session.get(keys.robot_offer("default", robot_id), payload=encode(offer), timeout=5.0)
+        )
+    reply = decode(replies[0].ok.payload.to_bytes(), OfferReply)
+    return reply.accepted, reply.reason
 
 
 def _listing(fleet: Fleet) -> dict[str, dict[str, Any]]:
@@ -192,6 +210,13 @@ def test_residents_that_need_the_twin_stop_and_stay_when_the_operator_dies(fleet
             assert up.poll() is None, "the trial ended before it ran"
             assert time.monotonic() < deadline, _listing(fleet)
             time.sleep(0.2)  # polling the fleet, bounded by the deadline
+        second = fleet.run("up", PAPER, "--resident", "all", "--clock", "lockstep")
+        assert second.returncode == 1
+        assert "cohesive up: error: robot r1: it is " in second.stderr
+        assert _offer_now(fleet, "r1") == (
+            False,
+            f"busy: in trial {_listing(fleet)['r1']['trial']} until it ends",
+        )
     finally:
         up.kill()
         up.wait()

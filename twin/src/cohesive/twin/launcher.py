@@ -315,6 +315,9 @@ class Launcher:
         self._recorder_summary = ""
         self._planned = 0
         """Steps the trial is to run, once ``run`` has begun."""
+        self._began = False
+        """Whether a robot may run this trial (an offer went out, or an agent started): only
+        then does ``close`` stop the fleet, never a trial it found running."""
         self._viewer: Child | None = None
         self._viewer_url = ""
 
@@ -493,6 +496,7 @@ class Launcher:
         ports = dict(plan.serial)
         if plan.emulate:
             ports.update(self._start_emulator(logs))
+        self._began = True
         if plan.resident:
             offer = invitations.trial_offer(plan, _offered_duration(plan))
             operator_key = keys.trial_operator(self.fleet, offer.trial)
@@ -708,7 +712,7 @@ class Launcher:
     def close(self) -> None:
         """Stop the robots, end every child but a viewer left open (``Viewing``) and close the
         router (every exit path)."""
-        if self._session is not None:
+        if self._session is not None and self._began:
             with contextlib.suppress(zenoh.ZError):
                 operator.send(self._session, self.fleet, Command(kind="stop"))
         for child in reversed(self.children):
