@@ -317,3 +317,23 @@ def test_an_identity_outside_the_key_table_may_do_nothing(table: FleetKeys, flee
             heard.append(sample.payload.to_bytes())
         assert heard == [b"forged"]  # its own put, delivered inside its session only
         watched.undeclare()
+
+
+def test_only_an_operator_makes_trial_offers_and_anyone_reads_a_robot_s_info(
+    fleet: Fleet,
+) -> None:
+    offers = Queryable(fleet, "r1", keys.robot_offer(FLEET, "r1"), b"accepted")
+    info = Queryable(fleet, "r1", keys.robot_info(FLEET, "r1"), b"info")
+    assert ask_until(fleet, "operator", keys.robot_offer(FLEET, "r1")) == [b"accepted"]
+    calls = offers.calls
+    for intruder in ("observer", "r2", "twin"):
+        assert ask(fleet, intruder, keys.robot_offer(FLEET, "r1")) == []
+    assert offers.calls == calls
+    for reader in ("observer", "operator"):
+        assert ask_until(fleet, reader, keys.robot_info(FLEET, "r1")) == [b"info"]
+    calls = info.calls
+    assert ask(fleet, "r2", keys.robot_info(FLEET, "r1")) == []
+    assert info.calls == calls
+    forged = Queryable(fleet, "r2", keys.robot_offer(FLEET, "r1"), b"forged")
+    assert ask_until(fleet, "operator", keys.robot_offer(FLEET, "r1")) == [b"accepted"]
+    assert forged.calls == 0
