@@ -11,8 +11,9 @@ clock (soft robots only); realtime ticks on this machine's monotonic clock.
 With --config robot.toml it is resident: it runs no scenario of its own, stays present
 between trials and takes each trial the operator offers (cohesive up --resident), checked
 against the robot's own limits; the robot's hardware facts (port, force sign and scale, speed
-limit, envelope) come from that file. A second agent for a robot already on the fleet is
-refused, naming the first.
+limit, envelope) come from that file. It waits as long as it takes for its fleet's router, and
+for systemd (Type=notify) it says READY=1 and pings the watchdog from its loop. A second agent
+for a robot already on the fleet is refused, naming the first.
 
 examples:
   cohesive agent --config /etc/cohesive/r1.toml
