@@ -113,6 +113,7 @@ def _bridge(server: socket.socket, device: Path, stop: threading.Event) -> None:
     import tty
 
     connection, _ = server.accept()
+    connection.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # as ser2net does
     fd = os.open(device, os.O_RDWR | os.O_NOCTTY)
     tty.setraw(fd)
     with connection:

@@ -6,7 +6,8 @@ too). The launcher holds the write end of one pipe (its lifeline) for its whole 
 the read end to each child (``lifeline_popen``), naming it in PARENT_FD. The child's
 ``end_with_parent`` watches it: the kernel closes the write end when the launcher dies, the read
 gets EOF, and the child signals itself SIGTERM, so it ends by its own SIGTERM path (an agent
-stops its robot, every command closes its Zenoh session). A pipe rather than Linux's
+stops its robot, every command closes its Zenoh session); ``before_orphan_exit`` hooks run
+first (the emulator lets its robots' watchdogs stop them). A pipe rather than Linux's
 PR_SET_PDEATHSIG: that needs prctl in the child before it runs, through subprocess's
 ``preexec_fn``, which is unsafe in a parent whose Zenoh threads are running, and it fires when
 the launching *thread* ends, not the process; the pipe needs neither and is plain POSIX.
@@ -36,6 +37,7 @@ without cleanup: the whole trial is gone within 2 s."""
 _lifeline: tuple[int, int] | None = None
 """This process's (read end, write end), once it has started a child; never closed."""
 _lifeline_lock = threading.Lock()
+_orphan_hooks: list[Callable[[], object]] = []
 
 
 @contextmanager
@@ -92,6 +94,17 @@ def lifeline_popen() -> dict[str, Any]:
     return {"pass_fds": (read_end,), "env": {**os.environ, PARENT_FD: str(read_end)}}
 
 
+@contextmanager
+def before_orphan_exit(hook: Callable[[], object]) -> Iterator[None]:
+    """While inside, a process whose launcher is gone calls ``hook`` on the lifeline's thread
+    before it signals itself SIGTERM; the hook must return well within ORPHAN_GRACE [s]."""
+    _orphan_hooks.append(hook)
+    try:
+        yield
+    finally:
+        _orphan_hooks.remove(hook)
+
+
 def end_with_parent(name: str) -> None:
     """If a launcher started this process (PARENT_FD set), watch its lifeline from a daemon
     thread: at EOF say so on stderr, send the main thread SIGTERM and exit after ORPHAN_GRACE
@@ -116,6 +129,8 @@ def _watch(fd: int, name: str) -> None:
         pass
     print(f"{name}: its launcher is gone; stopping", file=sys.stderr, flush=True)
     give_up_after(ORPHAN_GRACE, name)
+    for hook in list(_orphan_hooks):
+        hook()
     main = threading.main_thread().ident
     assert main is not None  # the main thread has started: this thread was started from it
     signal.pthread_kill(main, signal.SIGTERM)

@@ -2,20 +2,32 @@
 
 A reader thread owns the port: it opens it with ``serial.serial_for_url`` (``/dev/tty…``,
 ``socket://host:port``, ``loop://``), says Hello, waits for Capabilities, and then keeps the
-latest sensor report. When the port fails or vanishes it closes it and reopens it with
-exponential backoff; frames that fail their CRC or framing are counted and skipped. The loop's
-thread calls ``read`` and ``command``; only a read that finds the latest report too old waits,
-at most ``FRESH_WAIT``, for the next.
+latest sensor report. When the port fails or vanishes, or the thread meets any other error
+(counted), it closes the port and reopens it with exponential backoff; frames that fail their
+CRC or framing are counted and skipped. The loop's thread calls ``read`` and ``command``; only a
+read that finds the latest report too old waits, at most ``FRESH_WAIT``, for the next.
 
-The force is tared at the first connection (the object is then undeformed) and converted with
-the robot's ``force_sign`` and ``force_scale``. A reading carries a fault, so the loop stops the
-robot at once, when the link is down or the latest report is older than ``report_timeout``.
+The force is tared and the home taken at ``connect`` (the object is then undeformed), and again
+at ``rehome`` (a new trial); the force is converted with the robot's ``force_sign`` and
+``force_scale``. A reading carries a fault, so the loop stops the robot at once, when the link
+is down, the latest report is older than ``report_timeout``, or the firmware speaks another link
+version. A new handshake after the first (a reconnect: the driver cannot tell a glitch from a
+reboot, and many boards reset when their port opens) or the MCU's clock going back means the
+MCU restarted and its encoder counts from a new zero: every reading then carries
+``RESTART_FAULT`` and every command is a hold, until ``rehome``.
+
+Heartbeats come from the caller's threads, never the reader's: ``read`` (every update of the
+loop) and the waits of ``connect`` and ``rehome`` feed the MCU's watchdog when nothing went out
+for a third of it. A robot at rest under a live loop keeps its watchdog fed; a dead or hung loop
+sends nothing, and the MCU stops the robot.
 """
 
 from __future__ import annotations
 
 import contextlib
+import math
 import threading
+import time
 from collections import Counter
 from dataclasses import dataclass
 
@@ -27,12 +39,15 @@ from cohesive.agent.drivers import Array, ConnectedOnEnter, ForceSource, Reading
 from cohesive.agent.motion import Motion
 from cohesive.protocols.errors import UserError
 from cohesive.protocols.serial_link import (
+    LINK_VERSION,
     Capabilities,
     ErrorReport,
     Frame,
     FrameError,
     FrameSplitter,
+    Heartbeat,
     Hello,
+    LinkVersionError,
     SensorReport,
     Status,
     Stop,
@@ -57,6 +72,19 @@ FRESH_WAIT = 0.003
 the one that stalled, the next report is already on its way."""
 CLOCK_DRIFT = 1e-4
 """How fast the MCU-to-host clock offset estimate may rise [s/s] (crystals drift ~50 ppm)."""
+CLOCK_WRAP = 1 << 32
+"""The MCU clock's modulus [µs]."""
+RESTART_SLACK = 0.5
+"""Seconds a report may seem to be sampled after its own receipt before the MCU's clock is
+taken to have restarted: the same clock cannot do that, a restarted one (time since its new
+power-up) lands far off unless it restarted within this of its previous 2³² µs wrap."""
+WAIT_SLICE = 0.01
+"""Seconds between two checks of ``connect``'s and ``rehome``'s waits (each may feed the
+watchdog)."""
+RESTART_FAULT = (
+    "the microcontroller restarted: its position reference is lost; start the trial again"
+)
+"""Every reading's fault after an MCU restart, until ``rehome``."""
 
 
 class SerialLinkError(UserError):
@@ -80,36 +108,37 @@ class LinkConfig:
 class _SampleClock:
     """Maps the MCU's µs clock (wrapping at 2³²) onto the host clock: the offset is the
     smallest (receipt − sample) seen, allowed to rise by ``CLOCK_DRIFT``. A new one is made at
-    each handshake; within a session, time going back by less than half the wrap is a restart
-    and resets it."""
+    each handshake. A report the map would place more than ``RESTART_SLACK`` after its own
+    receipt cannot come from the same clock: the MCU restarted (its clock went back, or it
+    jumped). The map then starts afresh and ``restarts`` counts it."""
 
     def __init__(self) -> None:
         self._last_raw: int | None = None
-        self._wraps = 0
+        self._mcu = 0.0
+        """The last report's MCU time, unwrapped [s]."""
         self._offset = 0.0
         self._last_receipt = 0.0
+        self.restarts = 0
 
     def sample_time(self, raw_us: int, receipt: float) -> float:
-        if self._last_raw is not None and raw_us < self._last_raw:
-            if self._last_raw - raw_us > 1 << 31:
-                self._wraps += 1
-            else:
-                self._last_raw = None  # the MCU restarted
-                self._wraps = 0
-        mcu = (raw_us + (self._wraps << 32)) * 1e-6
-        if self._last_raw is None:
-            self._offset = receipt - mcu
-        else:
+        mcu = raw_us * 1e-6
+        drifted = 0.0
+        if self._last_raw is not None:
+            mcu = self._mcu + ((raw_us - self._last_raw) % CLOCK_WRAP) * 1e-6
             drifted = self._offset + CLOCK_DRIFT * (receipt - self._last_receipt)
-            self._offset = min(drifted, receipt - mcu)
-        self._last_raw = raw_us
-        self._last_receipt = receipt
+            if mcu + drifted > receipt + RESTART_SLACK:
+                self.restarts += 1
+                self._last_raw, mcu = None, raw_us * 1e-6
+        self._offset = receipt - mcu if self._last_raw is None else min(drifted, receipt - mcu)
+        self._last_raw, self._mcu, self._last_receipt = raw_us, mcu, receipt
         return mcu + self._offset
 
 
 class SerialDriver(ConnectedOnEnter):
     """A robot on a serial link. ``coupling`` adds emulated forces from springs to virtual
-    robots (mixed trials). Malformed frames are counted in ``dropped["serial"]``."""
+    robots (mixed trials). Malformed frames are counted in ``dropped["serial"]``, failures of
+    the port's thread in ``dropped["serial_reader"]``. ``read``, ``command``, ``heartbeat``,
+    ``stop`` and ``rehome`` may be called from any thread but the port's."""
 
     def __init__(
         self,
@@ -125,15 +154,26 @@ class SerialDriver(ConnectedOnEnter):
         self._lock = threading.Lock()
         self._reported = threading.Condition(self._lock)
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._serve, name="serial", daemon=True)
+        self._thread: threading.Thread | None = None
         self._port: serial.SerialBase | None = None
         self._seq = 0
+        self._sent_at = -math.inf
+        """When the last frame went out, on the clock [s]."""
         self._capabilities: Capabilities | None = None
+        self._handshaken = False
+        """Whether Capabilities came since ``connect``: another one is a restart."""
+        self._hello_wanted = False
+        """Set and cleared by the port's thread only."""
         self._report: SensorReport | None = None
         self._report_time = 0.0
+        self._taring = False
         self._tare_samples: list[Array] = []
         self._tare: Array | None = None
         self._home: Array | None = None
+        self._home_fault = ""
+        """Why the home is not to be trusted (a restart, a re-home under way or failed), or ""."""
+        self._incompatible = ""
+        """The firmware's link version against ours, while they differ, or ""."""
         self._clocks = _SampleClock()
         self._problem = "not connected yet"
         self._ready = threading.Event()
@@ -154,6 +194,10 @@ class SerialDriver(ConnectedOnEnter):
                 backoff = BACKOFF_FIRST
             except (serial.SerialException, OSError) as exc:
                 self._lost(f"serial link lost ({exc})")
+            except Exception as exc:  # anything else: counted and reported, then reconnect
+                with self._lock:
+                    self._dropped["serial_reader"] += 1
+                self._lost(f"serial reader failed ({type(exc).__name__}: {exc})")
             if self._stop.wait(backoff):
                 return
             backoff = min(2 * backoff, BACKOFF_MAX)
@@ -184,12 +228,17 @@ class SerialDriver(ConnectedOnEnter):
             for raw in splitter.feed(data):
                 try:
                     _, message = decode_frame(raw)
-                except FrameError:
+                except FrameError as exc:
                     with self._lock:
                         self._dropped["serial"] += 1
+                        if isinstance(exc, LinkVersionError):
+                            self._incompatible = _versions(exc.version)
                     continue
                 self._receive(message, receipt)
-            if self._capabilities is None and receipt - hello_at > HANDSHAKE_TIMEOUT:
+            if self._hello_wanted or (
+                self._capabilities is None and receipt - hello_at > HANDSHAKE_TIMEOUT
+            ):
+                self._hello_wanted = False
                 self._send(Hello())
                 hello_at = receipt
         self._lost("closed")
@@ -197,21 +246,39 @@ class SerialDriver(ConnectedOnEnter):
     def _receive(self, message: Frame, receipt: float) -> None:
         with self._lock:
             if isinstance(message, Capabilities):
+                if message.version != LINK_VERSION:
+                    self._incompatible = _versions(message.version)
+                    return
+                if self._handshaken:
+                    self._restarted()
+                self._handshaken = True
+                self._incompatible = ""
                 self._capabilities = message
                 self._clocks = _SampleClock()  # perhaps another MCU, or the same one restarted
                 self._problem = ""
             elif isinstance(message, SensorReport) and self._capabilities is not None:
-                self._report = message
+                restarts = self._clocks.restarts
                 self._report_time = self._clocks.sample_time(message.mcu_time_us, receipt)
+                if self._clocks.restarts != restarts:
+                    self._restarted()
+                    self._hello_wanted = True  # its capabilities, perhaps new firmware's
+                self._report = message
                 self._reported.notify_all()
-                if self._tare is None:
+                if self._taring:
                     self._tare_samples.append(np.array(message.force, dtype=np.float64))
                     if len(self._tare_samples) >= TARE_SAMPLES:
                         self._tare = np.mean(self._tare_samples, axis=0)
                         self._home = np.array(message.position, dtype=np.float64)
+                        self._taring = False
+                        self._home_fault = ""
                         self._ready.set()
             elif isinstance(message, ErrorReport):
                 self.errors.append(message.text)
+
+    def _restarted(self) -> None:
+        """The MCU restarted: its encoder counts from a new zero (with the lock held)."""
+        self._home_fault = RESTART_FAULT
+        self._tare_samples = []  # a tare under way starts again, from the new power-up
 
     def _send(self, message: Frame) -> bool:
         """Write one frame without waiting; False when the link is down or full."""
@@ -228,31 +295,90 @@ class SerialDriver(ConnectedOnEnter):
         except (serial.SerialException, OSError) as exc:
             self._lost(f"serial link lost ({exc})")
             return False
+        with self._lock:
+            self._sent_at = self._clock.now()
         return True
 
     # --- the Driver interface (the loop's thread) ----------------------------------------
 
     def connect(self) -> None:
-        """Start the port's thread and wait for the handshake and the tare."""
-        if not self._thread.is_alive():
-            self._thread.start()
-        if not self._ready.wait(CONNECT_TIMEOUT):
-            with self._lock:
-                problem = self._problem
+        """Start the port's thread and wait for the handshake and the tare, at most
+        CONNECT_TIMEOUT [s]; idempotent, and after ``close`` a fresh start (tare and home
+        again). SerialLinkError, one line, when it times out or the firmware is incompatible."""
+        if self._thread is not None and self._thread.is_alive():
+            return
+        with self._lock:
+            self._stop.clear()
+            self._ready.clear()
+            self._problem = "not connected yet"
+            self._report = None
+            self._tare = self._home = None
+            self._tare_samples = []
+            self._taring = True
+            self._home_fault = self._incompatible = ""
+            self._handshaken = False
+        self._thread = threading.Thread(target=self._serve, name="serial", daemon=True)
+        self._thread.start()
+        try:
+            self._await_tare("no sensor reports")
+        except SerialLinkError:
             self.close()
-            raise SerialLinkError(
-                f"--port {self.config.url}: no sensor reports within {CONNECT_TIMEOUT:g} s "
-                f"({problem})"
-            )
+            raise
+
+    def rehome(self) -> None:
+        """Hold the robot, re-tare the force sensor (TARE_SAMPLES reports) and take where it is
+        as home: for a new trial, with the robot at rest and the object undeformed. Clears the
+        restart fault. Blocks at most CONNECT_TIMEOUT [s]; SerialLinkError, one line, when it
+        times out or the firmware is incompatible, and the readings stay faulted."""
+        self.stop()
+        with self._lock:
+            self._ready.clear()
+            self._tare_samples = []
+            self._taring = True
+            self._home_fault = "the robot is being re-homed"
+        try:
+            self._await_tare("could not re-home: no sensor reports")
+        except SerialLinkError as exc:
+            with self._lock:
+                self._taring = False
+                self._home_fault = f"re-homing failed ({exc}); start the trial again"
+            raise
+
+    def _await_tare(self, what: str) -> None:
+        """Wait for the tare under way, feeding the MCU's watchdog meanwhile (this thread is
+        the one alive: the port's thread never feeds it)."""
+        deadline = time.monotonic() + CONNECT_TIMEOUT
+        while not self._ready.wait(WAIT_SLICE):
+            self.heartbeat()
+            with self._lock:
+                problem, incompatible = self._problem, self._incompatible
+            if incompatible:
+                raise SerialLinkError(f"--port {self.config.url}: {incompatible}")
+            if time.monotonic() > deadline:
+                raise SerialLinkError(
+                    f"--port {self.config.url}: {what} within {CONNECT_TIMEOUT:g} s ({problem})"
+                )
+
+    def heartbeat(self) -> None:
+        """Feed the MCU's watchdog when nothing went out for a third of it. ``read`` calls it:
+        the loop's own calls keep the robot alive while it holds still, and a hung loop lets
+        the watchdog stop the robot."""
+        now = self._clock.now()
+        with self._lock:
+            capabilities, quiet = self._capabilities, now - self._sent_at
+        if capabilities is not None and quiet >= capabilities.watchdog_ms * 1e-3 / 3:
+            self._send(Heartbeat(round(now * 1e6) % CLOCK_WRAP))
 
     def read(self) -> Reading:
         """The latest report, carried forward along the command under way to now."""
+        self.heartbeat()
         now = self._clock.now()
         with self._lock:
             if now - self._report_time > self.config.report_timeout and not self._problem:
                 self._reported.wait(FRESH_WAIT)  # after a stall of this process, not the MCU's
                 now = self._clock.now()
-            report, sampled, problem = self._report, self._report_time, self._problem
+            report, sampled = self._report, self._report_time
+            problem = self._incompatible or self._problem or self._home_fault
             tare, home = self._tare, self._home
             velocity, start, end = self._velocity, self._command_start, self._command_end
         if report is None or tare is None or home is None:
@@ -279,12 +405,13 @@ class SerialDriver(ConnectedOnEnter):
 
     def command(self, velocity: Array, duration: float) -> Array:
         """Send a position-target velocity command; returns the velocity after the robot's
-        speed limit (zero when the link is down)."""
+        speed limit (zero when the link is down; a hold while the home is not to be trusted)."""
         with self._lock:
-            capabilities = self._capabilities
+            capabilities, homeless = self._capabilities, bool(self._home_fault)
         if capabilities is None:
             return np.zeros(3)
-        sent = np.asarray(velocity, dtype=np.float64)
+        sent = np.zeros(3) if homeless else np.asarray(velocity, dtype=np.float64)
+        duration = 0.0 if homeless else duration
         speed = float(np.linalg.norm(sent))
         if speed > capabilities.max_speed:
             sent = sent * (capabilities.max_speed / speed)
@@ -305,8 +432,16 @@ class SerialDriver(ConnectedOnEnter):
             self._command_end = self._clock.now()
 
     def close(self) -> None:
-        """Stop the robot and release the port."""
+        """Stop the robot and release the port; ``connect`` may follow."""
         self.stop()
         self._stop.set()
-        if self._thread.is_alive():
+        if self._thread is not None and self._thread.is_alive():
             self._thread.join()
+
+
+def _versions(firmware: int) -> str:
+    """The one-line fault of an incompatible firmware."""
+    return (
+        f"the robot's firmware speaks serial link version {firmware}, this host version "
+        f"{LINK_VERSION}: update one of them"
+    )

@@ -7,7 +7,7 @@ delimiter, so a receiver resynchronises at the next zero after any corruption. I
 
 with CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF) over everything before it. The full
 specification, for firmware authors, is docs/serial-protocol.md. ``decode_frame`` raises only
-``FrameError``, whatever the bytes.
+``FrameError``, whatever the bytes (``LinkVersionError`` for an intact frame of another version).
 """
 
 from __future__ import annotations
@@ -30,6 +30,14 @@ Vector3 = tuple[float, float, float]
 
 class FrameError(ValueError):
     """Bytes that are not a valid frame: bad COBS, CRC, version, type or length."""
+
+
+class LinkVersionError(FrameError):
+    """An intact frame of another link version: the other end speaks ``version``."""
+
+    def __init__(self, version: int) -> None:
+        super().__init__(f"link version {version}, expected {LINK_VERSION}")
+        self.version = version
 
 
 @dataclass(frozen=True)
@@ -180,9 +188,10 @@ def _payload(message: Frame) -> bytes:
     return struct.pack(message.FORMAT, message.time_us)
 
 
-def encode_frame(message: Frame, seq: int) -> bytes:
-    """The message as one COBS frame with its trailing delimiter, ready to write."""
-    body = _HEADER.pack(LINK_VERSION, message.TYPE, seq & 0xFFFF) + _payload(message)
+def encode_frame(message: Frame, seq: int, version: int = LINK_VERSION) -> bytes:
+    """The message as one COBS frame with its trailing delimiter, ready to write; ``version``
+    is for emulating firmware of another link version."""
+    body = _HEADER.pack(version, message.TYPE, seq & 0xFFFF) + _payload(message)
     encoded: bytes = cobs.encode(body + _CRC.pack(crc16(body)))
     return encoded + DELIMITER
 
@@ -200,7 +209,7 @@ def decode_frame(frame: bytes) -> tuple[int, Frame]:
         raise FrameError("CRC mismatch")
     version, kind, seq = _HEADER.unpack(body[: _HEADER.size])
     if version != LINK_VERSION:
-        raise FrameError(f"link version {version}, expected {LINK_VERSION}")
+        raise LinkVersionError(version)
     message_type = _TYPES.get(kind)
     if message_type is None:
         raise FrameError(f"unknown frame type 0x{kind:02x}")

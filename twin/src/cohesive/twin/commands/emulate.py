@@ -2,6 +2,10 @@
 ptys, in real time, until Ctrl-C.
 
 Each robot gets a pty behind a stable link (DIR/<id>), printed once ready as "<id> <path>".
+Each time a robot's watchdog stops it (no command or heartbeat for [hardware] watchdog), a line
+says so: "<id> stopped by its watchdog (<speed> m/s, <ms> ms unfed)". The last line gives every
+robot's state. Started by a launcher that dies (cohesive up killed), it keeps its physics running
+until every robot's watchdog has stopped it, at most 1 s, as real robots would stop.
 The physics runs at the [hardware] loop rate (1 kHz by default): a PI plus feed-forward velocity
 loop with a motor lag and a speed limit, quantised encoders, and load cells with noise and bias.
 --rig gives the true rig when it differs from the scenario (other stiffnesses, other hardware).
@@ -18,11 +22,14 @@ import argparse
 import sys
 import tempfile
 from pathlib import Path
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 
 from cohesive.agent.scheduling import add_rt_priority_argument
 from cohesive.cli.flags import add_scenario_argument, folder_to_fill
 from cohesive.twin.commands.robot_lists import add_robot_list_argument, robot_ids
+
+if TYPE_CHECKING:
+    from cohesive.twin.emulation.emulator import Emulator
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -49,11 +56,11 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     """Run ``cohesive emulate`` until SIGINT or SIGTERM; returns the exit code."""
     import threading
 
-    from cohesive.agent.process import stop_on_signals
+    from cohesive.agent.process import before_orphan_exit, stop_on_signals
     from cohesive.agent.scheduling import apply_rt_priority
     from cohesive.protocols.hardware import load_rig
     from cohesive.protocols.scenario import load_scenario
-    from cohesive.twin.emulation.emulator import Emulator
+    from cohesive.twin.emulation.emulator import ORPHAN_WATCH, Emulator
 
     scenario = load_scenario(args.scenario)
     robots = robot_ids(args.robots, scenario.robot_ids, "--robots")
@@ -68,13 +75,33 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
                 out.write(f"{robot_id} {port}\n")
             out.write("ready\n")
             out.flush()
-            with stop_on_signals(done.set):
+            printer = threading.Thread(target=_print_stops, args=(emulator, out), daemon=True)
+            printer.start()
+            with (
+                stop_on_signals(done.set),
+                before_orphan_exit(lambda: emulator.wait_stopped(ORPHAN_WATCH)),
+            ):
                 done.wait()
-            stats = emulator.stats()
+            stats, last = emulator.stats(), emulator.statuses()
+        emulator.watchdog_stops.put(None)
+        printer.join()
         print(
             f"cohesive emulate: {stats.ticks} physics steps, {sum(stats.commands.values())} "
             f"commands, {sum(stats.bad_frames.values())} bad frames, "
             f"{stats.skipped:.3f} s skipped after stalls",
             file=sys.stderr,
         )
+        print(
+            f"cohesive emulate: last state: {'; '.join(s.describe() for s in last)}",
+            file=sys.stderr,
+            flush=True,
+        )
     return 0
+
+
+def _print_stops(emulator: Emulator, out: TextIO) -> None:
+    """Print each stop by a watchdog as it comes, until None (on its own thread: the physics
+    never waits for the output)."""
+    while (status := emulator.watchdog_stops.get()) is not None:
+        out.write(f"{status.describe()}\n")
+        out.flush()

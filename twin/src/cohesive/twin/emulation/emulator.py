@@ -5,20 +5,27 @@ ptys with ``select`` and hands each command to the firmware stamped with its arr
 command's ramp starts when it arrived, not at the next tick. After a stall longer than
 ``MAX_CATCH_UP`` (the process was stopped) the physics skips ahead instead of racing; the MCUs'
 clocks, like real ones, keep counting through it.
+
+Each time a robot's watchdog stops it (it tripped, and the robot slowed below
+``STOPPED_SPEED``) its ``RobotStatus`` goes to ``watchdog_stops``; ``wait_stopped`` waits for
+every robot to be so, as when its agent died. ``restart`` restarts one robot's MCU.
 """
 
 from __future__ import annotations
 
+import queue
 import select
 import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import scipy.sparse as sp
 
 from cohesive.protocols.hardware import Hardware, Rig
 from cohesive.protocols.scenario import Scenario
+from cohesive.protocols.serial_link import LINK_VERSION
 from cohesive.twin.emulation.firmware import Firmware
 from cohesive.twin.emulation.physics import RigPhysics
 from cohesive.twin.emulation.ptys import RobotPty
@@ -26,6 +33,13 @@ from cohesive.twin.network import spring_laplacian
 
 MAX_CATCH_UP = 0.05
 """Seconds of physics the loop catches up after a stall; beyond that it skips ahead."""
+ORPHAN_WATCH = 1.0
+"""Seconds an emulator whose launcher is gone waits for every robot's watchdog to stop it: the
+orphaned agents' last commands come within their loop's period, the watchdog trips after that,
+and it all fits in the lifeline's ORPHAN_GRACE."""
+STOPPED_SPEED = 1e-3
+"""A robot slower than this [m/s] has stopped: a robot holding on a quantised encoder dithers
+around its count at a few tenths of a mm/s."""
 
 
 def rig_laplacian(scenario: Scenario, robots: list[str], rig: Rig | None) -> sp.csr_array:
@@ -53,9 +67,37 @@ class EmulatorStats:
     lost_writes: int
 
 
+@dataclass(frozen=True)
+class RobotStatus:
+    """One emulated robot's state, as its MCU and rig show it."""
+
+    robot: str
+    watchdog_tripped: bool
+    speed: float
+    """True speed [m/s]."""
+    unfed: float
+    """Seconds since a command or heartbeat last fed its watchdog."""
+
+    @property
+    def stopped_by_watchdog(self) -> bool:
+        """Its watchdog tripped and it has stopped."""
+        return self.watchdog_tripped and self.speed < STOPPED_SPEED
+
+    def describe(self) -> str:
+        """One phrase: "r1 stopped by its watchdog (0.0000 m/s, 131 ms unfed)"."""
+        if self.stopped_by_watchdog:
+            state = "stopped by its watchdog"
+        elif self.watchdog_tripped:
+            state = "stopping by its watchdog"
+        else:
+            state = "driven"
+        return f"{self.robot} {state} ({self.speed:.4f} m/s, {1e3 * self.unfed:.0f} ms unfed)"
+
+
 class Emulator:
     """The listed robots of ``scenario`` on ptys linked under ``links``. ``start`` runs the
-    loop on its own thread; ``close`` stops it and removes the ptys."""
+    loop on its own thread; ``close`` stops it and removes the ptys. ``link_version`` is the
+    link version the firmware speaks (another one emulates incompatible firmware)."""
 
     def __init__(
         self,
@@ -64,15 +106,15 @@ class Emulator:
         links: Path,
         rig: Rig | None = None,
         seed: int | None = None,
+        link_version: int = LINK_VERSION,
     ) -> None:
         hardware: Hardware = rig.hardware if rig and rig.hardware else scenario.hardware
         self.robots = robots
         self.physics = RigPhysics(hardware, rig_laplacian(scenario, robots, rig), seed)
         config = {robot.id: robot for robot in scenario.robots}
-        self.firmware = [
-            Firmware(k, self.physics, config[rid].force_sign * config[rid].force_scale)
-            for k, rid in enumerate(robots)
-        ]
+        self._gains = [config[rid].force_sign * config[rid].force_scale for rid in robots]
+        self._link_version = link_version
+        self.firmware = [self._firmware(k) for k in range(len(robots))]
         links.mkdir(parents=True, exist_ok=True)
         self.ptys = [RobotPty(links / rid) for rid in robots]
         self._stop = threading.Event()
@@ -81,8 +123,18 @@ class Emulator:
         self._skipped = 0.0
         self._lost = 0
         self._start = 0.0
-        self._powered = 0.0
-        """When the MCUs powered up: their clocks run from here, through stalls too."""
+        self._powered = [0.0] * len(robots)
+        """When each MCU powered up (monotonic): its clock runs from here, through stalls too."""
+        self._restarts: queue.SimpleQueue[int] = queue.SimpleQueue()
+        self._stopped = [True] * len(robots)
+        """Whether each robot's stop by its watchdog was reported (none is driven at start)."""
+        self._changed = threading.Condition()
+        self.watchdog_stops: queue.SimpleQueue[RobotStatus | None] = queue.SimpleQueue()
+        """Each stop of a robot by its watchdog, as it happens (from the loop's thread); a
+        reader may put None to end its own reading."""
+
+    def _firmware(self, index: int) -> Firmware:
+        return Firmware(index, self.physics, self._gains[index], self._link_version)
 
     @property
     def ports(self) -> dict[str, Path]:
@@ -91,8 +143,21 @@ class Emulator:
 
     def start(self) -> None:
         """Run the loop on its own thread."""
-        self._start = self._powered = time.monotonic()
+        self._start = time.monotonic()
+        self._powered = [self._start] * len(self.robots)
         self._thread.start()
+
+    def restart(self, robot: str) -> None:
+        """Restart ``robot``'s MCU at the next tick (any thread): its clock and encoder count
+        from zero again and its motors hold until a command, as after a brown-out."""
+        self._restarts.put(self.robots.index(robot))
+
+    def _restart_pending(self) -> None:
+        while not self._restarts.empty():
+            k = self._restarts.get()
+            self.physics.hold(k, self.physics.time)
+            self.firmware[k] = self._firmware(k)
+            self._powered[k] = time.monotonic()
 
     def _write(self, pty: RobotPty, data: bytes) -> None:
         if data and not pty.write(data):
@@ -109,14 +174,56 @@ class Emulator:
                 self._write(pty, firmware.receive(data, max(now, self.physics.time)))
 
     def _tick(self) -> None:
+        self._restart_pending()
         self.physics.step()
         self._ticks += 1
         encoder = self.physics.encoder()
         load_cell = self.physics.load_cell()
         t = self.physics.time
-        clock_us = round((time.monotonic() - self._powered) * 1e6)
+        now = time.monotonic()
         for k, (pty, firmware) in enumerate(zip(self.ptys, self.firmware, strict=True)):
+            clock_us = round((now - self._powered[k]) * 1e6)
             self._write(pty, firmware.tick(t, clock_us, encoder[k], load_cell[k]))
+        self._note_watchdog_stops()
+
+    def _note_watchdog_stops(self) -> None:
+        """Report each robot that its watchdog has newly stopped."""
+        tripped = np.array([firmware.watchdog_tripped for firmware in self.firmware])
+        if not any(tripped) and not any(self._stopped):
+            return
+        stopped = tripped & (np.linalg.norm(self.physics.velocity, axis=1) < STOPPED_SPEED)
+        for k in range(len(self.robots)):
+            if stopped[k] and not self._stopped[k]:
+                self.watchdog_stops.put(self.status(k))
+            self._stopped[k] = bool(stopped[k]) or (self._stopped[k] and tripped[k])
+        with self._changed:
+            self._changed.notify_all()
+
+    def status(self, index: int) -> RobotStatus:
+        """Robot ``index``'s state now (any thread; approximate while running)."""
+        firmware = self.firmware[index]
+        return RobotStatus(
+            robot=self.robots[index],
+            watchdog_tripped=firmware.watchdog_tripped,
+            speed=float(np.linalg.norm(self.physics.velocity[index])),
+            unfed=self.physics.time - firmware.fed_at,
+        )
+
+    def statuses(self) -> list[RobotStatus]:
+        """Every robot's state now (any thread; approximate while running)."""
+        return [self.status(k) for k in range(len(self.robots))]
+
+    def wait_stopped(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` [s] for every robot to be stopped by its watchdog (with the
+        loop running); whether they are."""
+        deadline = time.monotonic() + timeout
+        with self._changed:
+            while not all(s.stopped_by_watchdog for s in self.statuses()):
+                left = deadline - time.monotonic()
+                if left <= 0 or not self._thread.is_alive():
+                    return False
+                self._changed.wait(left)
+        return True
 
     def _run(self) -> None:
         h = self.physics.h
