@@ -1,7 +1,8 @@
 """Faults on the serial link, each against a real emulator process on a pty: garbage and
 truncated frames, the emulator going silent (SIGSTOP), and its port disappearing (kill -9).
-Each time the agent stops the robot within 2 δt, reports the fault, and resumes when the link
-comes back, reporting where the robot really is; nothing crashes."""
+Each time the agent stops the robot within 2 δt and reports the fault; nothing crashes. When
+the same MCU's link comes back it resumes; a new MCU (a new handshake) keeps the robot stopped
+until it is re-homed, and then it reports where the robot is from its new home."""
 
 from __future__ import annotations
 
@@ -193,7 +194,7 @@ def _move_and_settle(
     return np.array(positions[-1])
 
 
-def test_a_killed_emulator_is_a_fault_and_the_agent_reconnects_to_its_successor(
+def test_a_killed_emulator_is_a_fault_and_its_successor_waits_for_a_rehome(
     tmp_path: Path,
 ) -> None:
     agent_port = tmp_path / "port"  # what the agent opens: a link we point at each emulator
@@ -216,16 +217,28 @@ def test_a_killed_emulator_is_a_fault_and_the_agent_reconnects_to_its_successor(
             assert _faulted(transport, time.monotonic() - 0.1) is not None  # still stopped
             successor = _emulator(tmp_path / "second")
             # The successor's robot is not where the first one left it: pushed 1.5 cm along y
-            # while the agent was away. The agent tared at the first robot's zero (at rest at
-            # home), so after reconnecting it must report the successor's encoder as it is.
+            # while the agent was away. Its encoder counts from its own power-up, so the home
+            # the agent took on the first robot means nothing here.
             where = _move_and_settle(tmp_path / "second" / ROBOT, (0.0, 0.05, 0.0), 0.3)
             assert where[1] > 0.01
             agent_port.symlink_to(tmp_path / "second" / ROBOT)
             back = time.monotonic()
-            _wait_for(lambda: _resumed(transport, back), 10, "the loop to resume")
-            assert driver.reconnects >= 1
-            first = next(s for s in _states_after(transport, back) if s.running and not s.fault)
-            np.testing.assert_allclose(first.position, where, rtol=0, atol=2 * RESOLUTION)
+            _wait_for(
+                lambda: any("restarted" in s.fault for s in _states_after(transport, back)),
+                10,
+                "the new handshake",
+            )
+            time.sleep(0.5)
+            after = _states_after(transport, back)
+            assert all(s.fault and not s.running for s in after)  # it never resumed
+            assert all(s.velocity == (0.0, 0.0, 0.0) for s in after)
+            assert "restarted" in after[-1].fault
+            driver.rehome()  # what the agent does when the operator starts a trial again
+            homed = time.monotonic()
+            _wait_for(lambda: _resumed(transport, homed), 2, "the loop to resume")
+            first = next(s for s in _states_after(transport, homed) if s.running)
+            # From the new home, where the robot is: at rest there.
+            np.testing.assert_allclose(first.position, (0, 0, 0), rtol=0, atol=2 * RESOLUTION)
     finally:
         for process in (emulator, successor):
             if process is not None and process.poll() is None:
