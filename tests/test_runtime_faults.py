@@ -1,7 +1,9 @@
 """Faults in distributed trials: a killed or frozen agent ends the trial cleanly, naming the
-robot; a launcher killed with SIGKILL leaves no process of its trial behind; malformed messages
-on every subscribed key are dropped and counted, never reaching the law. Every test waits on
-readiness signals from the network and uses free ports."""
+robot; hardware robots whose agents are killed are stopped by their MCUs' watchdogs; a launcher
+killed with SIGKILL leaves no process of its trial behind, and its emulator's last word is every
+robot stopped by its watchdog; malformed messages on every subscribed key are dropped and
+counted, never reaching the law. Every test waits on readiness signals from the network and uses
+free ports."""
 
 from __future__ import annotations
 
@@ -10,10 +12,12 @@ import json
 import math
 import os
 import queue
+import re
 import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -34,12 +38,20 @@ from cohesive.protocols.messages import (
     decode,
     encode,
 )
+from cohesive.protocols.scenario import load_scenario
 from cohesive.protocols.session import NetworkOptions, open_session
-from tests.runtime import free_endpoint
+from tests.runtime import RT_FLAGS, free_endpoint
 
 PAPER = "scenarios/paper.toml"
 ORPHANS_WITHIN = 2.0
 """Seconds after a launcher's SIGKILL within which no process of its trial may be left."""
+WATCHDOG = load_scenario(PAPER).hardware.watchdog
+"""The emulated MCUs' watchdog [s]."""
+BRAKING = 0.25
+"""Seconds a robot may take to come to rest once its watchdog tripped (from full speed it takes
+about 0.1 s on the emulated rig), plus scheduling."""
+STOPPED = re.compile(r"(r\d) stopped by its watchdog \((\d+\.\d+) m/s, (\d+) ms unfed\)")
+"""A robot's stop by its watchdog, as the emulator says it: id, speed [m/s], time unfed [ms]."""
 pytestmark = pytest.mark.slow
 
 
@@ -159,6 +171,61 @@ def test_lost_agent_ends_the_trial_naming_the_robot(sig: int, notice_within: flo
     assert _processes_of(fleet) == []
 
 
+def _lines(process: subprocess.Popen[str]) -> queue.SimpleQueue[tuple[float, str]]:
+    """Each line ``process`` prints, with when it came (monotonic), from a reader thread."""
+    lines: queue.SimpleQueue[tuple[float, str]] = queue.SimpleQueue()
+
+    def read() -> None:
+        assert process.stdout is not None
+        for line in process.stdout:
+            lines.put((time.monotonic(), line.strip()))
+
+    threading.Thread(target=read, daemon=True).start()
+    return lines
+
+
+def test_hardware_robots_whose_agents_are_killed_are_stopped_by_their_watchdogs(
+    tmp_path: Path,
+) -> None:
+    robots = ["r1", "r2"]  # hardware; the twin plays r3 and r4
+    emulator = subprocess.Popen(
+        [sys.executable, "-m", "cohesive.cli", "emulate", PAPER, "--robots", ",".join(robots),
+         "--links", str(tmp_path), *RT_FLAGS],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    said = _lines(emulator)
+    endpoint, fleet = free_endpoint(), f"watchdog-{os.getpid()}"
+    serial = [f"--serial={rid}={tmp_path / rid}" for rid in robots]
+    launcher = _up(endpoint, fleet, *serial, "--agents", "none", "--clock", "realtime",
+                   "--duration", "20")  # fmt: skip
+    try:
+        while said.get(timeout=30.0)[1] != "ready":
+            pass
+        with _client(endpoint, launcher) as session:
+            _wait_steps(session, fleet, 40, timeout=60.0)  # under way: r1 leads, r2 follows
+        agents = [pid for pid, command in _trial_processes(launcher.pid, fleet).items()
+                  if command == "agent"]  # fmt: skip
+        assert len(agents) == len(robots)
+        for pid in agents:
+            os.kill(pid, signal.SIGKILL)
+        killed = time.monotonic()
+        stops: dict[str, tuple[float, float, int]] = {}
+        while len(stops) < len(robots):
+            at, line = said.get(timeout=max(killed + 5.0 - time.monotonic(), 0.001))
+            if (found := STOPPED.fullmatch(line)) is not None:
+                stops[found[1]] = (at - killed, float(found[2]), int(found[3]))
+        launcher.communicate(timeout=30.0)
+    finally:
+        for process in (launcher, emulator):
+            if process.poll() is None:
+                process.terminate()
+                process.wait(30.0)
+    for robot, (after, speed, unfed_ms) in stops.items():
+        assert after <= WATCHDOG + BRAKING, (robot, after)
+        assert speed <= 0.001, robot  # at rest, to within the encoder's dither
+        assert unfed_ms >= 1e3 * WATCHDOG, robot  # nothing fed it: the watchdog stopped it
+
+
 def _running(pid: int) -> bool:
     """Whether ``pid`` exists and is not a zombie (an orphan's zombie waits for init)."""
     try:
@@ -229,6 +296,12 @@ def test_a_launcher_killed_takes_its_whole_trial_with_it(
     for name, text in said.items():  # each ended by its own SIGTERM path, not given up on
         assert "its launcher is gone; stopping" in text, name
         assert "shutting down took over" not in text, name
+    if helper == "emulate":  # its last word: every robot stopped by its own watchdog
+        last = said["emulator"].strip().splitlines()[-1]
+        states = last.removeprefix("cohesive emulate: last state: ").split("; ")
+        stopped = [STOPPED.fullmatch(state) for state in states]
+        assert [found[1] for found in stopped if found] == ["r1", "r2", "r3", "r4"], last
+        assert all(float(found[2]) <= 0.001 for found in stopped if found), last
 
 
 def test_a_lifeline_variable_that_names_no_pipe_is_one_line(
