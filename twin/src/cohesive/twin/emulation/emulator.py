@@ -206,7 +206,7 @@ class Emulator:
             robot=self.robots[index],
             watchdog_tripped=firmware.watchdog_tripped,
             speed=float(np.linalg.norm(self.physics.velocity[index])),
-            unfed=self.physics.time - firmware.fed_at,
+            unfed=max(self.physics.time - firmware.fed_at, 0.0),  # fed by a frame in flight
         )
 
     def statuses(self) -> list[RobotStatus]:
