@@ -1,6 +1,7 @@
 """The serial driver's map from the MCU's µs clock to the host clock, against the true times of
-simulated reports: it counts the 2³² µs wrap (about every 71.6 minutes) and starts afresh when
-the MCU restarts; its estimate is never later than the fastest delivery seen since the start or
+simulated reports: it counts the 2³² µs wrap (about every 71.6 minutes), and it counts a restart
+of the MCU (the driver's restart fault), even one past half the wrap, and starts afresh; its
+estimate is never later than the fastest delivery seen since the start or
 the restart (plus the drift it allows), and never earlier than the truth."""
 
 from __future__ import annotations
@@ -51,4 +52,16 @@ def test_an_mcu_restart_starts_the_map_afresh() -> None:
     latencies = [FASTEST + 0.0003 * (k % 3) for k in range(100)] * 2
     errors = _errors(_SampleClock(), before + after, offsets, latencies)
     assert _within_bounds(errors[:100], seconds=0.5)
+    assert _within_bounds(errors[100:], seconds=0.5), min(errors[100:])
+
+
+def test_a_restart_after_more_than_half_the_wrap_is_not_taken_for_a_wrap() -> None:
+    before = [3000.0 + k * PERIOD for k in range(100)]  # 50 minutes up: past 2³¹ µs
+    after = [0.001 + k * PERIOD for k in range(100)]
+    host_at_restart = before[-1] + 2000.0 + PERIOD
+    offsets = [2000.0] * 100 + [host_at_restart - after[0]] * 100
+    latencies = [FASTEST + 0.0003 * (k % 3) for k in range(100)] * 2
+    clock = _SampleClock()
+    errors = _errors(clock, before + after, offsets, latencies)
+    assert clock.restarts == 1
     assert _within_bounds(errors[100:], seconds=0.5), min(errors[100:])
