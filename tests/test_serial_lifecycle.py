@@ -105,14 +105,18 @@ def test_an_mcu_restart_mid_trial_stops_the_robot_until_it_is_rehomed(tmp_path: 
     assert not thread.is_alive()
 
 
-def _answer_with(version: int, capabilities_version: int) -> Callable[[int], None]:
+def _answer_with(
+    version: int, capabilities_version: int, done: threading.Event
+) -> Callable[[int], None]:
     """An MCU on the pty ``fd`` speaking frames of ``version`` whose Capabilities claim
-    ``capabilities_version``, reporting every 5 ms."""
+    ``capabilities_version``, reporting every 5 ms until ``done``."""
 
     def serve(fd: int) -> None:
         splitter, start = FrameSplitter(), time.monotonic()
         os.set_blocking(fd, False)
         for seq in range(1000):  # 5 s at most
+            if done.is_set():
+                return
             try:
                 data = os.read(fd, 4096)
             except (BlockingIOError, OSError):
@@ -141,12 +145,16 @@ def test_incompatible_firmware_is_one_line_naming_both_versions(
     tty.setraw(host)
     link = tmp_path / "mcu"
     link.symlink_to(os.ttyname(host))
-    threading.Thread(target=_answer_with(frames, claimed), args=(mcu,), daemon=True).start()
+    done = threading.Event()
+    firmware = threading.Thread(target=_answer_with(frames, claimed, done), args=(mcu,))
+    firmware.start()
     driver = SerialDriver(LinkConfig(str(link)), MonotonicClock(), Counter())
     began = time.monotonic()
     with pytest.raises(SerialLinkError) as refused:
         driver.connect()
     took = time.monotonic() - began
+    done.set()
+    firmware.join()
     os.close(mcu)
     os.close(host)
     assert str(refused.value) == (
