@@ -6,7 +6,7 @@ import socket
 import subprocess
 import time
 from collections.abc import Callable
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import zenoh
 
@@ -27,6 +27,10 @@ ATTEMPTS = 4
 """Real-time trials run until one was not stalled, at most this many."""
 STALL_MS = 10.0
 """A trial whose agents' loop jitter p99 passed this [ms], a third of δt, was stalled."""
+
+DSR_RANGE = (0.7, 1.6)
+"""A real-time trial with hardware robots has its DSR D̄ between these multiples of the
+simulator's."""
 
 Result = TypeVar("Result")
 
@@ -113,3 +117,16 @@ def unstalled(trial: Callable[[], Result], jitter_ms: Callable[[Result], float])
             return result
         stalled.append(round(jitter, 1))
     raise AssertionError(f"every trial was stalled: loop jitter p99 {stalled} ms > {STALL_MS} ms")
+
+
+def dsr_problem(value: float, simulated: float) -> str:
+    """Why a hardware trial's DSR D̄ ``value`` [m] is off the simulator's, or ""."""
+    low, high = DSR_RANGE
+    ratio = value / simulated
+    return "" if low <= ratio <= high else f"DSR D̄ {ratio:.2f} × the simulator's"
+
+
+def jitter_ms(result: dict[str, Any]) -> float:
+    """The loop jitter p99 [ms] a ``cohesive up --json`` result reports, its agents' largest."""
+    value: float = result["loop_jitter_p99_ms"]
+    return value

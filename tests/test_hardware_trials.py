@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.runtime import RT_FLAGS, free_endpoint, unstalled
+from tests.runtime import RT_FLAGS, dsr_problem, free_endpoint, jitter_ms, unstalled
 
 pytestmark = pytest.mark.slow
 
@@ -36,8 +36,6 @@ DURATION = 5.0
 """Each trial's length [s]."""
 BASELINE_MARGIN = 0.10
 """The baseline's D̄ within this fraction of the simulator's."""
-DSR_RANGE = (0.7, 1.6)
-"""The DSR's D̄ between these multiples of the simulator's."""
 
 
 def _cohesive(*args: str, timeout: float) -> dict[str, Any]:
@@ -65,18 +63,6 @@ def _baseline_problem(value: float, simulated: float) -> str:
     )
 
 
-def _dsr_problem(value: float, simulated: float) -> str:
-    low, high = DSR_RANGE
-    ratio = value / simulated
-    return "" if low <= ratio <= high else f"DSR D̄ {ratio:.2f} × the simulator's"
-
-
-def _jitter_ms(result: dict[str, Any]) -> float:
-    """The loop jitter p99 [ms] a ``cohesive up --json`` result reports, its agents' largest."""
-    value: float = result["loop_jitter_p99_ms"]
-    return value
-
-
 def test_mixed_trial_two_emulated_robots_and_two_soft_agents() -> None:
     simulated = _simulated(DURATION)
 
@@ -93,11 +79,11 @@ def test_mixed_trial_two_emulated_robots_and_two_soft_agents() -> None:
     assert baseline["virtual"] == []
     assert baseline["law"] == "baseline"
     assert not _baseline_problem(baseline["max_deformation_m"], simulated["baseline"])
-    dsr = unstalled(lambda: trial("dsr"), _jitter_ms)
+    dsr = unstalled(lambda: trial("dsr"), jitter_ms)
     assert dsr["law"] == "dsr"
     value = dsr["max_deformation_m"]
     reduction = 1.0 - value / baseline["max_deformation_m"]
-    assert not _dsr_problem(value, simulated["dsr"]), dsr
+    assert not dsr_problem(value, simulated["dsr"]), dsr
     assert reduction >= 0.8, f"reduction {100 * reduction:.1f} %"
 
 
@@ -113,7 +99,7 @@ def test_repeated_trials_report_mean_and_spread_for_both_laws() -> None:
     reductions = 100.0 * (1.0 - values["dsr"] / values["baseline"])  # per seed, as the paper
     problems = [
         _baseline_problem(float(np.median(values["baseline"])), simulated["baseline"]),
-        _dsr_problem(float(values["dsr"].min()), simulated["dsr"]),
+        dsr_problem(float(values["dsr"].min()), simulated["dsr"]),
         "" if reductions.max() >= 80.0 else f"reductions {np.round(reductions, 1).tolist()} %",
     ]
     assert not any(problems), (problems, values)
@@ -142,7 +128,7 @@ def test_robots_on_given_serial_ports(tmp_path: Path) -> None:
                 "--agents", "none", "--duration", "3", "--json", *RT_FLAGS, "--listen",
                 free_endpoint(), timeout=120,
             ),
-            _jitter_ms,
+            jitter_ms,
         )  # fmt: skip
     finally:
         emulator.terminate()
@@ -150,7 +136,7 @@ def test_robots_on_given_serial_ports(tmp_path: Path) -> None:
     assert result["agents"] == ["r3", "r4"]
     assert result["hardware"] == ["r3", "r4"]
     assert result["virtual"] == ["r1", "r2"]
-    assert not _dsr_problem(result["max_deformation_m"], simulated["dsr"]), result
+    assert not dsr_problem(result["max_deformation_m"], simulated["dsr"]), result
 
 
 def test_an_agents_own_error_is_what_up_says(tmp_path: Path) -> None:

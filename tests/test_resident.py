@@ -21,7 +21,7 @@ from cohesive.protocols import keys
 from cohesive.protocols.messages import OfferReply, TrialOffer, decode, encode
 from cohesive.protocols.session import NetworkOptions, open_session
 from tests.conftest import PAPER
-from tests.runtime import free_endpoint
+from tests.runtime import RT_FLAGS, dsr_problem, free_endpoint, jitter_ms, unstalled
 
 GRID = PAPER.parent / "grid9.toml"
 CLI = [sys.executable, "-m", "cohesive.cli"]
@@ -71,9 +71,8 @@ def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fleet]:
         (folder / f"{robot_id}.toml").write_text(f'id = "{robot_id}"\ndriver = "sim"\n')
     try:
         fleet.processes["router"] = _start(folder, "router", ["router", "--listen", endpoint])
-        fleet.processes["emulator"] = _start(
-            folder, "emulator", ["emulate", str(PAPER), "--robots", "r4", "--links", str(folder)]
-        )
+        emulate = ["emulate", str(PAPER), "--robots", "r4", "--links", str(folder), *RT_FLAGS]
+        fleet.processes["emulator"] = _start(folder, "emulator", emulate)
         _wait_for(fleet, "emulator", "ready")
         (folder / "h1.toml").write_text(
             f'id = "h1"\nport = "{folder / "r4"}"\nmax_speed = 0.05\n'
@@ -81,6 +80,7 @@ def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fleet]:
         )
         for robot_id in ("r1", "r2", "h1"):
             argv = ["agent", "--config", str(folder / f"{robot_id}.toml"), "--connect", endpoint]
+            argv += RT_FLAGS
             fleet.processes[robot_id] = _start(folder, robot_id, argv)
         for robot_id in ("r1", "r2", "h1"):
             _wait_for(fleet, robot_id, READY)
@@ -232,3 +232,26 @@ def test_residents_that_need_the_twin_stop_and_stay_when_the_operator_dies(fleet
             "left (the trial ended, or the operator or network is lost)); idle"
             in (fleet.log(robot_id).splitlines()[-1])
         )
+
+
+def test_a_hardware_resident_runs_a_mixed_real_time_trial(fleet: Fleet, tmp_path: Path) -> None:
+    """h1 on its emulated port takes r4's place; its spring to r3 (spawned by up) is coupled."""
+    narrow = tmp_path / "narrow.toml"
+    narrow.write_text(
+        PAPER.read_text().replace('"r4"', '"h1"')
+        + "\n[workspace]\nlower = [-1.0, -1.0, -0.1]\nupper = [1.0, 1.0, 0.1]\n"
+    )
+    simulated = _sim(narrow, "5")
+
+    def trial() -> dict[str, Any]:
+        done = fleet.run("up", narrow, "--resident", "all", "--duration", "5", "--json", *RT_FLAGS)
+        assert done.returncode == 0, done.stderr
+        result: dict[str, Any] = json.loads(done.stdout)
+        return result
+
+    result = unstalled(trial, jitter_ms)
+    assert result["resident"] == ["r1", "r2", "h1"]
+    assert result["hardware"] == ["h1"]
+    assert not dsr_problem(result["max_deformation_m"], simulated["max_deformation_m"]), result
+    assert "accepted (realtime, dsr)" in fleet.log("h1")
+    assert fleet.log("h1").rstrip().endswith("; idle")
