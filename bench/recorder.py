@@ -32,9 +32,10 @@ from _publish import payloads, robot_keys
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
+from cohesive.protocols.recording_format import MESSAGE_ENCODING
 from cohesive.protocols.session import NetworkOptions, open_session
 from cohesive.viewer.recorder import Recorder
-from cohesive.viewer.recording import CHUNK_SIZE, MESSAGE_ENCODING, Recording
+from cohesive.viewer.recording import CHUNK_SIZE, Recording
 
 PUBLISH = Path(__file__).resolve().with_name("_publish.py")
 FLEET = "bench"

@@ -1,4 +1,5 @@
-"""The robot side installs alone: protocols + agent pull no viser, mcap, matplotlib or scipy."""
+"""The robot side installs alone: protocols + agent pull no viser, matplotlib or scipy (mcap,
+pure Python, writes the robot's black-box log)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-HEAVY = {"viser", "mcap", "matplotlib", "scipy"}
+HEAVY = {"viser", "matplotlib", "scipy"}
 
 
 @pytest.mark.slow
@@ -46,7 +47,7 @@ def test_agent_installs_into_an_empty_venv_without_heavy_libraries(tmp_path: Pat
             "-c",
             "import cohesive.agent.laws, cohesive.agent.trajectory, sys; "
             "print(sorted(m for m in sys.modules if m.split('.')[0] in "
-            "{'scipy', 'matplotlib', 'viser', 'mcap'}))",
+            "{'scipy', 'matplotlib', 'viser'}))",
         ],
         check=True,
         capture_output=True,

@@ -32,12 +32,13 @@ from cohesive.protocols.messages import (
     decode,
     encode,
 )
+from cohesive.protocols.recording_format import schema_name, schema_of
 from cohesive.protocols.scenario import load_scenario
 from cohesive.protocols.sequence import CACHE_SAMPLES, declare_sequenced_publisher
 from cohesive.protocols.session import NetworkOptions, open_session
 from cohesive.twin.launcher import Plan
 from cohesive.viewer import foxglove_scene
-from cohesive.viewer.recording import CHUNK_SIZE, Recording, schema_name, schema_of
+from cohesive.viewer.recording import CHUNK_SIZE, Recording
 from cohesive.viewer.salvage import MAGIC, intact_records, salvage
 from tests.conftest import Outcome
 from tests.recording import TIMEOUT, record_trial, recorder, wait_for, wait_subscribed

@@ -17,6 +17,7 @@ import math
 import queue
 import threading
 from collections import Counter
+from collections.abc import Callable
 from functools import partial
 
 import numpy as np
@@ -139,6 +140,9 @@ class AgentLoop:
         """Lockstep: whether ticks may still update (cleared, under the lock, on the way out)."""
         self._tick_error: Exception | None = None
         """Lockstep: what an update on the tick thread raised; the loop's thread re-raises it."""
+        self.timing: Callable[[int, float, float, bool], None] | None = None
+        """Real time: called on the loop's thread before each update with (step, deadline [s],
+        began [s], running), for the black-box log; None: not called."""
 
     def stop(self) -> None:
         """Ask the loop to end after the current update (any thread)."""
@@ -337,6 +341,8 @@ class AgentLoop:
                 self._overruns += skipped
                 index += skipped
                 deadline = start + index * dt
+            if self.timing is not None:
+                self.timing(self.steps, deadline, began, self.running)
             if self.running:
                 self._jitter.append(abs(began - deadline))
                 if self._last_start is not None:

@@ -135,6 +135,21 @@ class Health(Message, frozen=True, kw_only=True):
     fault: str = ""
 
 
+class UpdateTiming(Message, frozen=True, kw_only=True):
+    """When one real-time update began against its deadline. Only a robot's black-box log holds
+    it (``cohesive.agent.blackbox``); it is never sent."""
+
+    robot: RobotId
+    step: int
+    """The update's index m, as in the RobotState it produced."""
+    deadline: float
+    """When the update was due, after any skip past overruns [s; agent's monotonic clock]."""
+    began: float
+    """When it began [s; agent's monotonic clock]; began − deadline is its jitter."""
+    running: bool
+    """Whether the robot was running (only then does health count the jitter)."""
+
+
 class Snapshot(Message, frozen=True, kw_only=True):
     """The whole network at one twin step; arrays are little-endian float64, n × 3, row-major,
     read with ``cohesive.protocols.snapshots.snapshot_arrays``."""

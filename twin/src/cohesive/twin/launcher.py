@@ -132,6 +132,8 @@ class Plan:
     """The emulator's rig file."""
     record: str | None = None
     """An MCAP file to record the whole trial into."""
+    robot_logs: str | None = None
+    """The folder of the agents' black-box logs; None: they keep none."""
     view: Viewing | None = None
     """Watch the trial live in the browser; None: no viewer."""
     rt_priority: int | None = None
@@ -442,6 +444,7 @@ class Launcher:
             ports.update(self._start_emulator(logs))
         for robot_id in plan.agents:
             argv = [*_command_argv("agent", plan, self._network), "--robot", robot_id]
+            argv += ["--log-dir", plan.robot_logs or "none"]
             if robot_id in ports:
                 argv += ["--driver", "serial", "--port", ports[robot_id]]
                 argv += ["--coupling"] if plan.coupled(robot_id) else []

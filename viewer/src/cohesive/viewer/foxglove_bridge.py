@@ -36,9 +36,9 @@ from cohesive.protocols.messages import (
     TwinStatus,
     decode,
 )
+from cohesive.protocols.recording_format import SCHEMA_ENCODING, schema_name
 from cohesive.protocols.snapshots import snapshot_arrays
 from cohesive.viewer import foxglove_scene
-from cohesive.viewer.recording import SCHEMA_ENCODING, schema_name
 from cohesive.viewer.scene import Layout, row_layout
 
 DEFORMATION_TOPIC = "/deformation"

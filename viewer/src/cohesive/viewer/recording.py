@@ -12,28 +12,21 @@ from collections.abc import Mapping
 from importlib import metadata
 from typing import IO
 
-import msgspec
 from mcap.writer import CompressionType, Writer
 
 from cohesive.protocols import keys
 from cohesive.protocols.messages import Message
+from cohesive.protocols.recording_format import (
+    MESSAGE_ENCODING,
+    SCHEMA_ENCODING,
+    schema_name,
+    schema_of,
+)
 
 CHUNK_SIZE = 256 * 1024
 """Largest chunk before compression [bytes]; a killed recorder loses at most one chunk."""
-MESSAGE_ENCODING = "msgpack"
-SCHEMA_ENCODING = "jsonschema"
 PACKAGES = ("cohesive-viewer", "cohesive-protocols", "mcap")
 """Packages whose installed versions go into a recording's metadata."""
-
-
-def schema_of(kind: type[Message]) -> bytes:
-    """The JSON Schema (draft 2020-12) of a message struct, as UTF-8 JSON."""
-    return msgspec.json.encode(msgspec.json.schema(kind))
-
-
-def schema_name(kind: type[Message]) -> str:
-    """The name a recording gives the schema of ``kind``, e.g. cohesive.protocols.messages.Tick."""
-    return f"{kind.__module__}.{kind.__qualname__}"
 
 
 def versions() -> dict[str, str]:

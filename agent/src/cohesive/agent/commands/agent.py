@@ -20,6 +20,7 @@ import argparse
 import sys
 from typing import TextIO
 
+from cohesive.agent.blackbox_flags import add_log_arguments
 from cohesive.agent.scheduling import add_rt_priority_argument
 from cohesive.cli.flags import add_scenario_argument, add_trial_arguments
 from cohesive.protocols.session import add_network_arguments
@@ -58,14 +59,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     add_trial_arguments(parser)
     add_rt_priority_argument(parser)
+    add_log_arguments(parser)
     add_network_arguments(parser, "the robot's id")
 
 
 def run(args: argparse.Namespace, out: TextIO) -> int:
     """Run ``cohesive agent`` until stopped; returns the exit code."""
+    import contextlib
     import gc
     from collections import Counter
 
+    from cohesive.agent.blackbox import open_black_box
     from cohesive.agent.clock import FakeClock, MonotonicClock
     from cohesive.agent.drivers import Driver, HeldForce, SimDriver
     from cohesive.agent.gains import check_law, file_origins, pinned_eigenvalues
@@ -97,7 +101,8 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     options = network_options(args, args.robot)
     lockstep = args.clock == "lockstep"
     apply_rt_priority(args.rt_priority)
-    with open_session(options, "client") as session:
+    box = open_black_box(args, args.robot, options.fleet, args.clock)
+    with open_session(options, "client") as session, box or contextlib.nullcontext():
         clock = FakeClock() if lockstep else MonotonicClock()
         held = HeldForce() if lockstep else None
         timeout = SENSE_TIMEOUT * scenario.dt
@@ -117,14 +122,16 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             forces = held or QueriedForce(session, options.fleet, args.robot, timeout, dropped)
             driver = SimDriver(clock, forces, scenario.hardware.max_speed)
         with (
-            ZenohTransport(session, options.fleet, args.robot, lockstep) as transport,
+            ZenohTransport(session, options.fleet, args.robot, lockstep) as network,
             driver,
         ):
+            transport = box.tee(network, clock) if box else network
             loop = AgentLoop(
                 scenario, args.robot, law, lambdas, driver, clock, transport, held, dropped
             )
+            loop.timing = box.timing if box else None
             loop.opened = not args.opening_goal
-            transport.announce()
+            network.announce()
             print(
                 f"cohesive agent: {args.robot} ({args.driver}, {args.clock}) on fleet "
                 f"{options.fleet!r}: at rest, waiting for a start command (cohesive up)",

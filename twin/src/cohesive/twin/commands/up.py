@@ -22,6 +22,7 @@ examples:
   cohesive up scenarios/paper.toml --clock lockstep --view 8081 --view-exit
   cohesive up scenarios/paper.toml --agents r1,r2 --clock realtime --duration 20
   cohesive up scenarios/paper.toml --emulate all --duration 20
+  cohesive up scenarios/paper.toml --emulate all --record trial.mcap --robot-logs logs
   cohesive up scenarios/paper.toml --emulate r1,r2 --agents none
   cohesive up scenarios/paper.toml --serial r1=/dev/ttyACM0 --serial r2=/dev/ttyACM1
 """
@@ -40,6 +41,7 @@ from cohesive.cli.flags import (
     add_json_argument,
     add_law_argument,
     add_scenario_argument,
+    folder_to_fill,
     output_file,
 )
 from cohesive.protocols.scenario import Scenario
@@ -77,6 +79,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=output_file(".mcap"),
         metavar="FILE.mcap",
         help="record every message of the trial (cohesive record) (default: no recording)",
+    )
+    parser.add_argument(
+        "--robot-logs",
+        type=folder_to_fill,
+        metavar="DIR",
+        help="the agents it starts write their black-box logs into DIR (cohesive agent "
+        "--log-dir; read them with cohesive report --robot-logs DIR) (default: none, the "
+        "recording is the laptop's record)",
     )
     _add_view_arguments(parser)
     _add_hardware_arguments(parser)
@@ -170,6 +180,7 @@ def _plan(args: argparse.Namespace) -> Plan:
         seed=args.seed,
         rig=args.rig,
         record=args.record,
+        robot_logs=args.robot_logs,
         rt_priority=args.rt_priority,
         view=viewing,
     )
