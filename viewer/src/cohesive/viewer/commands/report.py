@@ -11,9 +11,19 @@ With two recordings, one must be of each law (the law the robots' states report,
 recorded scenario's) and the reductions are printed. PNG figures go into --out DIR: the force on
 each robot (a panel per recording), the deformation D, the trajectory y_d and the positions.
 
+With --robot-logs DIR instead of recordings, the same metrics come from the robots' own
+black-box logs (cohesive agent --log-dir, cohesive up --robot-logs), gathered from the robots
+into DIR: each robot's positions where its commands took it and its own force readings, on one
+time line (one machine: its monotonic clock; several: each robot's clock mapped onto its
+machine's Unix clock, which NTP keeps in step), from the leader's goal on. A trial begins with
+the robots' opening goal; the latest trial in DIR is taken unless --trial names another, and
+the report says which. Per robot: its loop jitter, overruns, faults, refused commands and what
+its log dropped. No figures.
+
 examples:
   cohesive report trial.mcap
   cohesive report baseline.mcap dsr.mcap --out figures --json
+  cohesive report --robot-logs robot-logs --json
 """
 
 from __future__ import annotations
@@ -24,15 +34,27 @@ from typing import TYPE_CHECKING, Any, TextIO
 
 if TYPE_CHECKING:
     from cohesive.viewer.report import RobotReport, TrialReport
+    from cohesive.viewer.robot_log_report import RobotLogReport
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cohesive report``."""
     parser.add_argument(
         "files",
-        nargs="+",
+        nargs="*",
         metavar="FILE.mcap",
         help="a recording of `cohesive record`; two (one of each law) are compared",
+    )
+    parser.add_argument(
+        "--robot-logs",
+        metavar="DIR",
+        help="instead of recordings: the robots' black-box logs gathered into DIR (default: none)",
+    )
+    parser.add_argument(
+        "--trial",
+        metavar="TIME",
+        help="--robot-logs: the trial to report, named by its opening goal's UTC time as the "
+        "report prints it (default: the latest in DIR)",
     )
     parser.add_argument(
         "--out",
@@ -59,6 +81,14 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     from cohesive.viewer.report import analyse, baseline_and_dsr
     from cohesive.viewer.report_plots import write_figures
 
+    if args.robot_logs is not None:
+        if args.files:
+            raise UserError("FILE: give recordings or --robot-logs DIR, not both")
+        return _robot_logs(Path(args.robot_logs), args.trial, args.json, out)
+    if args.trial is not None:
+        raise UserError("--trial: it picks a trial of --robot-logs DIR; give --robot-logs too")
+    if not args.files:
+        raise UserError("FILE: give a recording (or two), or --robot-logs DIR")
     if len(args.files) > 2:
         raise UserError(
             f"FILE: {len(args.files)} recordings given; give one, or two (one of each law)"
@@ -81,6 +111,51 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     else:
         out.write(_text(reports, summaries, figures))
     return 0
+
+
+def _robot_logs(folder: Path, trial: str | None, as_json: bool, out: TextIO) -> int:
+    """Report one trial from the robots' logs under ``folder``."""
+    import json
+
+    from cohesive.viewer.robot_log_report import analyse_logs
+
+    report = analyse_logs(folder, trial)
+    if as_json:
+        json.dump(report.summary(), out)
+        out.write("\n")
+    else:
+        out.write(_logs_text(report, trial is None))
+    return 0
+
+
+def _logs_text(report: RobotLogReport, latest: bool) -> str:
+    from cohesive.twin.table import text_table
+
+    which = f"the latest of {len(report.trials)} in the folder" if latest else "as --trial says"
+    lines = [
+        f"{report.folder}: trial {report.trial} ({which}), scenario {report.scenario}, law "
+        f"{report.measured.law or 'unknown'} (from {report.law_from}); {report.measured.steps} "
+        f"steps of {report.dt:g} s",
+        f"  clocks: {report.alignment}",
+    ]
+    if report.missing:
+        lines.append(f"  no log from {', '.join(report.missing)}: the metrics leave them out")
+    lines += ["", text_table([report.measured.summary()]).rstrip("\n"), ""]
+    lines.append(
+        f"  {'robot':10}{'host':>12}{'states':>8}{'reading [N]':>14}{'jitter p99 [ms]':>17}"
+        f"{'overruns':>10}{'log drops':>11}  faults, refusals, cut files"
+    )
+    for robot in report.robots:
+        notes = [*robot.faults, *(f"refused: {r}" for r in robot.refused), *robot.cut]
+        lines.append(
+            f"  {robot.id:10}{robot.host:>12}{robot.states:>8}"
+            f"{_cell(robot.max_force_reading_n, 6):>14}{_cell(robot.loop_jitter_p99_ms, 3):>17}"
+            f"{'—' if robot.overruns is None else robot.overruns:>10}{robot.log_dropped:>11}"
+            f"  {'; '.join(notes) or '—'}"
+        )
+    if len(report.trials) > 1:
+        lines += ["", f"trials in the folder: {', '.join(report.trials)}"]
+    return "\n".join(lines) + "\n"
 
 
 def _text(
