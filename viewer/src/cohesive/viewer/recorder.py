@@ -5,6 +5,10 @@ delivery is never held up by the disk (a slow callback delays every key; see the
 The queue is unbounded: nothing is dropped, and memory grows while the disk lags. One writer
 thread owns the Recording; it closes a chunk at least every ``CHUNK_SECONDS`` and hands each
 batch to the operating system, so a recorder killed outright loses at most its last chunk.
+
+One trial per recording: once a later trial begins on the fleet (``fleet.starts_trial`` of the
+twin's statuses, or the twin's snapshot steps going back), nothing more is written and
+``on_next_trial`` is called, so the file never holds two trials.
 """
 
 from __future__ import annotations
@@ -19,11 +23,12 @@ import zenoh
 import zenoh.ext
 
 from cohesive.protocols import keys
-from cohesive.protocols.messages import MessageError, Snapshot, decode
+from cohesive.protocols.messages import MessageError, Snapshot, TwinStatus, decode
 from cohesive.protocols.scenario import Scenario
 from cohesive.protocols.sequence import MissCounter, declare_recovering_subscriber
 from cohesive.protocols.snapshots import Array, snapshot_arrays
 from cohesive.viewer import foxglove_scene
+from cohesive.viewer.fleet import starts_trial
 from cohesive.viewer.recording import Recording
 
 CHUNK_SECONDS = 1.0
@@ -49,6 +54,11 @@ class Recorder:
     and never becomes a scene. With ``scenario``, valid snapshots also become a
     ``foxglove.SceneUpdate`` channel at about 10 Hz (Foxglove's 3D panel). ``on_failure`` is
     called from the writer thread if writing fails; ``stop`` then raises that error.
+
+    A twin status or snapshot that begins a later trial than the recorded one is not written,
+    nor is anything after it (counted in ``next_trial``), and ``on_next_trial`` is called from
+    the writer thread. Only a sample newer (publish time) than the last of its key that was
+    judged can begin one: a sample recovered late from a publisher's cache never does.
     """
 
     def __init__(
@@ -58,10 +68,19 @@ class Recorder:
         recording: Recording,
         on_failure: Callable[[], None] = lambda: None,
         scenario: Scenario | None = None,
+        on_next_trial: Callable[[], None] = lambda: None,
     ) -> None:
         self.session = session
         self.key = keys.whole_fleet(fleet)
         self._snapshot_key = keys.twin(fleet, "snapshot")
+        self._status_key = keys.twin(fleet, "status")
+        self._on_next_trial = on_next_trial
+        self._status: TwinStatus | None = None
+        self._step: int | None = None
+        self._judged: dict[str, int] = {}
+        """Publish time [ns] of the last status and snapshot judged for a new trial."""
+        self.next_trial = 0
+        """Samples received once a later trial began, not written (0: none began)."""
         self._scenario = scenario
         self._scene_channel: int | None = None
         self._next_scene = -float("inf")
@@ -149,14 +168,42 @@ class Recorder:
             self.gaps.missed(sample)
             return
         self.received += 1
+        if self.next_trial:
+            self.next_trial += 1
+            return
         self.gaps.saw(sample)
         stamp = sample.timestamp
         publish_time = log_time if stamp is None else stamp.get_time_as_ntp64().as_nanos()
         key, payload = str(sample.key_expr), sample.payload.to_bytes()
+        if self._begins_next_trial(key, payload, publish_time):
+            self.next_trial = 1
+            self._on_next_trial()
+            return
         self.recording.write(key, payload, log_time, publish_time)
         self.written += 1
         if key == self._snapshot_key:
             self._check_snapshot(payload, log_time, publish_time)
+
+    def _begins_next_trial(self, key: str, payload: bytes, publish_time: int) -> bool:
+        """Whether this sample, a twin status or snapshot newer than the last judged, begins a
+        later trial than the one recorded so far."""
+        if key not in (self._status_key, self._snapshot_key):
+            return False
+        if publish_time <= self._judged.get(key, -1):
+            return False
+        try:
+            if key == self._status_key:
+                status = decode(payload, TwinStatus)
+                previous, self._status = self._status, status
+                later = previous is not None and starts_trial(previous, status)
+            else:
+                step = decode(payload, Snapshot).step
+                later = self._step is not None and step < self._step
+                self._step = step
+        except MessageError:
+            return False
+        self._judged[key] = publish_time
+        return later
 
     def _check_snapshot(self, payload: bytes, log_time: int, publish_time: int) -> None:
         """Count a malformed snapshot; with a scenario, make a valid one a scene."""

@@ -12,8 +12,11 @@ update, up to δt late, which would shift the robots by up to δt against each o
 
 Metrics. On a grid every δt from the leader's last update before its virtual source moves (as
 a recording's window begins) to where the last command every robot logged ends, each robot is
-where its last command had taken it (``Motion``, as the twin extrapolates every robot) and its
-force is its last reading. ``observed_metrics`` then computes the metrics as for a recording, so
+where its last command had taken it (``Motion``, as the twin extrapolates every robot), and the
+forces are the scenario's springs' at those positions, as the twin computes them (a recording's
+f̄ too; a hardware robot's own readings add sensor noise, and are reported per robot). Without
+every robot's log, the forces are the robots' last readings. ``observed_metrics`` then
+computes the metrics as for a recording, so
 a lockstep trial's logs give the simulator's numbers. Robots of the scenario without a log are
 left out, and named. Pure apart from reading the folder.
 """
@@ -32,6 +35,7 @@ from cohesive.protocols.errors import UserError
 from cohesive.protocols.messages import RobotState
 from cohesive.protocols.scenario import Scenario, parse_scenario
 from cohesive.twin.metrics import observed_metrics
+from cohesive.twin.network import Network
 from cohesive.twin.simulate import SimSummary
 from cohesive.viewer.robot_logs import LoggedTrial, RobotTrial, pick, read_logs, trials
 
@@ -90,6 +94,8 @@ class RobotLogReport:
     robots: list[LoggedRobot]
     missing: list[str]
     """Robots of the scenario with no log of this trial."""
+    forces_from: str
+    """What f̄ was computed from."""
 
     def summary(self) -> dict[str, Any]:
         """The JSON object of ``cohesive report --robot-logs --json``: that of ``cohesive sim
@@ -105,6 +111,7 @@ class RobotLogReport:
             "alignment": self.alignment,
             "robots": {robot.id: robot.to_json() for robot in self.robots},
             "missing": self.missing,
+            "forces_from": self.forces_from,
         }
 
 
@@ -134,7 +141,14 @@ def analyse_logs(folder: Path, trial: str | None = None) -> RobotLogReport:
     positions = np.stack(
         [_positions(own, off, times) for own, off in zip(states, offsets, strict=True)], axis=1
     )
-    forces = np.stack([_forces(own, times) for own in states], axis=1)
+    missing = [rid for rid in scenario.robot_ids if rid not in chosen.robots]
+    if missing:
+        forces = np.stack([_forces(own, times) for own in states], axis=1)
+        forces_from = "the robots' own readings (the springs need every robot's position)"
+    else:
+        network = Network.from_scenario(scenario)
+        forces = np.stack([network.forces(p) for p in positions])
+        forces_from = "the scenario's springs at the logged positions, as the twin computes them"
     samples = [(m, float(times[m]), positions[m], forces[m]) for m in range(len(times))]
     target = np.array(scenario.trajectory.step, dtype=np.float64)
     metrics = observed_metrics(target, dt, samples, not lockstep)
@@ -155,7 +169,8 @@ def analyse_logs(folder: Path, trial: str | None = None) -> RobotLogReport:
             _robot(rid, part, own, times[0] - off)
             for rid, part, own, off in zip(ids, parts, window, offsets, strict=True)
         ],
-        missing=[rid for rid in scenario.robot_ids if rid not in chosen.robots],
+        missing=missing,
+        forces_from=forces_from,
     )
 
 

@@ -12,6 +12,10 @@ caches (late: log time after publish time), reports what it missed for good when
 writes that into the file's "gaps" metadata. With --scenario it adds a foxglove.SceneUpdate
 channel (/foxglove/scene, about 10 Hz): the file opens in Foxglove's 3D panel.
 
+One trial per file: when a later trial begins on the fleet (the twin ready or running again
+after its trial ended, or its steps going back), the recorder writes nothing of it, finishes
+the file and exits (code 0), saying so. Run it again for the next trial.
+
 examples:
   cohesive record --out trial.mcap --scenario scenarios/paper.toml
   cohesive record --connect tcp/192.168.1.10:7447 --fleet lab
@@ -94,7 +98,12 @@ def _record(args: argparse.Namespace) -> int:
             with _create(path) as output:
                 recording = Recording(output, info)
                 recorder = Recorder(
-                    session, options.fleet, recording, on_failure=done.set, scenario=scenario
+                    session,
+                    options.fleet,
+                    recording,
+                    on_failure=done.set,
+                    scenario=scenario,
+                    on_next_trial=done.set,
                 )
                 started = time.monotonic()
                 try:
@@ -117,7 +126,7 @@ def _record(args: argparse.Namespace) -> int:
             ) from None
         finally:
             session.close()  # type: ignore[no-untyped-call]
-    lost = recorder.received - recorder.written
+    lost = recorder.received - recorder.written - recorder.next_trial
     gaps = recorder.gaps
     print(
         f"cohesive record: {recorder.written} messages on {recording.channels} channels, "
@@ -132,6 +141,11 @@ def _record(args: argparse.Namespace) -> int:
             f"; {gaps.total} messages lost in transit on {len(gaps.lost)} keys"
             if gaps.total
             else "; no gaps in the publishers' counts"
+        )
+        + (
+            "; a later trial began on the fleet: the file holds the one before, and ends here"
+            if recorder.next_trial
+            else ""
         ),
         file=sys.stderr,
     )
