@@ -36,12 +36,19 @@ from cohesive.protocols.recording_format import schema_name, schema_of
 from cohesive.protocols.scenario import load_scenario
 from cohesive.protocols.sequence import CACHE_SAMPLES, declare_sequenced_publisher
 from cohesive.protocols.session import NetworkOptions, open_session
-from cohesive.twin.launcher import Plan
+from cohesive.twin.launcher import Launcher, Plan
 from cohesive.viewer import foxglove_scene
 from cohesive.viewer.recording import CHUNK_SIZE, Recording
 from cohesive.viewer.salvage import MAGIC, intact_records, salvage
 from tests.conftest import Outcome
-from tests.recording import TIMEOUT, record_trial, recorder, wait_for, wait_subscribed
+from tests.recording import (
+    TIMEOUT,
+    record_trial,
+    recorder,
+    snapshot_steps,
+    wait_for,
+    wait_subscribed,
+)
 from tests.relay import FaultRelay
 from tests.runtime import free_endpoint
 
@@ -422,3 +429,40 @@ def test_samples_beyond_the_publishers_cache_are_reported_and_kept_in_the_file(
     key = keys.robot_state("gp", "r1")
     assert info["gaps"] == {key: str(missing)}
     assert lines[0].endswith(f"; {missing} messages lost in transit on 1 keys")
+
+
+# --- one trial per file -----------------------------------------------------------------
+
+
+def test_a_recorder_writes_one_trial_and_ends_when_the_next_begins(tmp_path: Path) -> None:
+    """Two lockstep trials on one router, a real recorder on it from before the first: the
+    file holds the first trial's snapshots once each and its statuses up to its end, and the
+    recorder finishes it and exits by itself when the second trial's twin reports."""
+    endpoint, fleet, out = free_endpoint(), "two", tmp_path / "first.mcap"
+    scenario = load_scenario(PAPER)
+    plan = Plan(PAPER, scenario, [], "lockstep", "dsr", 1.0)
+    options = NetworkOptions(connect=(endpoint,), fleet=fleet)
+    with router(endpoint), recorder(endpoint, out, fleet) as child:
+        counts = []
+        for _ in range(2):
+            launcher = Launcher(plan, options, lambda _: None, router=endpoint)
+            try:
+                counts.append(launcher.run().count)
+            finally:
+                launcher.close()
+        code = child.process.wait(TIMEOUT)
+        rest = []
+        while (line := child.lines.get(timeout=TIMEOUT)) != "":
+            rest.append(line)
+    assert code == 0, rest
+    assert "a later trial began on the fleet" in rest[-1], rest
+    assert snapshot_steps(out, fleet) == list(range(counts[0]))
+    _, messages, _ = read_indexed(out)
+    phases = [
+        decode(m.data, TwinStatus).phase
+        for _, c, m in messages
+        if c.topic == keys.twin(fleet, "status")
+    ]
+    assert phases[0] == "ready"
+    assert phases[-1] == "done"
+    assert "ready" not in phases[phases.index("running") :], phases
