@@ -139,7 +139,8 @@ def _version() -> str:
 
 class BlackBox:
     """One robot's log files in ``folder``; ``close`` it on every exit path (it writes what is
-    buffered and finishes the file). ``clock`` names the agent's clock (realtime, lockstep)."""
+    buffered and finishes the file). ``clock`` names the agent's clock (realtime, lockstep);
+    sizes are in bytes, ``capacity`` in messages and ``flush_period`` in seconds."""
 
     def __init__(
         self,
@@ -150,12 +151,14 @@ class BlackBox:
         file_size: int = round(FILE_SIZE_MIB * MiB),
         total_size: int = round(TOTAL_SIZE_MIB * MiB),
         capacity: int = CAPACITY,
+        flush_period: float = FLUSH_PERIOD,
     ) -> None:
         self.folder = folder
         self.robot_id = robot_id
         self._file_size = file_size
         self._total_size = total_size
         self._capacity = capacity
+        self._flush_period = flush_period
         started = datetime.datetime.now(datetime.UTC)
         self._stem = f"{robot_id}-{started.strftime(_STAMP)}"
         self._names = re.compile(re.escape(robot_id) + r"-\d{8}T\d{6}Z-\d{4,}\.mcap")
@@ -184,6 +187,8 @@ class BlackBox:
         """Messages not logged: the buffer was full, or the disk had failed."""
         self.written = 0
         """Messages written (writer thread)."""
+        self.flushed = 0
+        """Messages written and synced to the disk (writer thread)."""
         self._reported_drops = 0
         self._failed = False
         self._index = -1
@@ -254,7 +259,7 @@ class BlackBox:
 
     def _run(self) -> None:
         while not self._failed:
-            closing = self._closing.wait(FLUSH_PERIOD)
+            closing = self._closing.wait(self._flush_period)
             try:
                 self._flush()
             except OSError as exc:
@@ -299,6 +304,7 @@ class BlackBox:
             writer.add_metadata(DROPS, {"dropped": str(self.dropped)})
         writer.flush()  # type: ignore[no-untyped-call]
         os.fsync(self._stream.fileno())
+        self.flushed = self.written
         if self._stream.tell() >= self._file_size:
             self._end_file()
             self._begin_file()
