@@ -11,7 +11,8 @@ report names the alignment it used. Not each robot's opening goal: a robot takes
 update, up to δt late, which would shift the robots by up to δt against each other.
 
 Metrics. On a grid every δt from the leader's last update before its virtual source moves (as
-a recording's window begins) to where the last command every robot logged ends, each robot is
+a recording's window begins) to where the last command every robot logged ends (or for a
+given duration), each robot is
 where its last command had taken it (``Motion``, as the twin extrapolates every robot), and the
 forces are the scenario's springs' at those positions, as the twin computes them (a recording's
 f̄ too; a hardware robot's own readings add sensor noise, and are reported per robot). Without
@@ -115,9 +116,49 @@ class RobotLogReport:
         }
 
 
-def analyse_logs(folder: Path, trial: str | None = None) -> RobotLogReport:
-    """The report of the trial named ``trial`` (default: the latest) in the logs under
-    ``folder``; UserError when there is none, or it cannot be measured."""
+@dataclass(frozen=True)
+class AlignedTrial:
+    """One trial's logged robots (in scenario order) on one time line [s]."""
+
+    name: str
+    scenario: Scenario
+    parts: list[RobotTrial]
+    states: list[list[tuple[float, RobotState]]]
+    """Per robot, its states in the trial with their reading times on the time line [s]."""
+    offsets: list[float]
+    """Per robot, what its clock adds to reach the time line [s]."""
+    alignment: str
+    """How the clocks were put on one time line."""
+
+    @property
+    def ids(self) -> list[str]:
+        """The logged robots' ids."""
+        return [part.run.robot for part in self.parts]
+
+    @property
+    def lockstep(self) -> bool:
+        """Whether every robot ran on the twin's lockstep clock."""
+        return all(part.run.clock == "lockstep" for part in self.parts)
+
+    def positions(self, times: Array) -> Array:
+        """Each robot where its last command had taken it at each of ``times`` [s, on the time
+        line], in metres, shape (len(times), robots, 3)."""
+        return np.stack(
+            [
+                _positions(own, off, times)
+                for own, off in zip(self.states, self.offsets, strict=True)
+            ],
+            axis=1,
+        )
+
+    def readings(self, times: Array) -> Array:
+        """Each robot's last force reading at each of ``times`` [N], shape as ``positions``."""
+        return np.stack([_forces(own, times) for own in self.states], axis=1)
+
+
+def aligned_trial(folder: Path, trial: str | None = None) -> tuple[AlignedTrial, list[LoggedTrial]]:
+    """The trial named ``trial`` (default: the latest) of the logs under ``folder`` on one time
+    line, and every trial there; UserError when there is none, or it has no states."""
     found = trials(read_logs(folder))
     chosen = pick(found, trial, folder)
     scenario = _scenario(chosen, folder)
@@ -128,7 +169,6 @@ def analyse_logs(folder: Path, trial: str | None = None) -> RobotLogReport:
         )
     parts = [chosen.robots[rid] for rid in ids]
     alignment, offsets = _alignment(parts)
-    lockstep = all(part.run.clock == "lockstep" for part in parts)
     states = [
         [(s.time + off, s) for stamp, s in part.run.states if part.covers(stamp)]
         for part, off in zip(parts, offsets, strict=True)
@@ -136,14 +176,23 @@ def analyse_logs(folder: Path, trial: str | None = None) -> RobotLogReport:
     for rid, own in zip(ids, states, strict=True):
         if not own:
             raise UserError(f"--robot-logs: {rid} logged no state in trial {chosen.name}")
+    return AlignedTrial(chosen.name, scenario, parts, states, offsets, alignment), found
+
+
+def analyse_logs(
+    folder: Path, trial: str | None = None, duration: float | None = None
+) -> RobotLogReport:
+    """The report of the trial named ``trial`` (default: the latest) in the logs under
+    ``folder``, over ``duration`` [s] from the goal (default: to the trial's end); UserError
+    when there is none, or it cannot be measured."""
+    aligned, found = aligned_trial(folder, trial)
+    scenario = aligned.scenario
     dt = scenario.dt
-    times = _grid(states, offsets, dt)
-    positions = np.stack(
-        [_positions(own, off, times) for own, off in zip(states, offsets, strict=True)], axis=1
-    )
-    missing = [rid for rid in scenario.robot_ids if rid not in chosen.robots]
+    times = _grid(aligned.states, aligned.offsets, dt, duration)
+    positions = aligned.positions(times)
+    missing = [rid for rid in scenario.robot_ids if rid not in aligned.ids]
     if missing:
-        forces = np.stack([_forces(own, times) for own in states], axis=1)
+        forces = aligned.readings(times)
         forces_from = "the robots' own readings (the springs need every robot's position)"
     else:
         network = Network.from_scenario(scenario)
@@ -151,23 +200,25 @@ def analyse_logs(folder: Path, trial: str | None = None) -> RobotLogReport:
         forces_from = "the scenario's springs at the logged positions, as the twin computes them"
     samples = [(m, float(times[m]), positions[m], forces[m]) for m in range(len(times))]
     target = np.array(scenario.trajectory.step, dtype=np.float64)
-    metrics = observed_metrics(target, dt, samples, not lockstep)
-    window = [[s for t, s in own if t >= times[0] - TIME_TOLERANCE] for own in states]
+    metrics = observed_metrics(target, dt, samples, not aligned.lockstep)
+    window = [[s for t, s in own if t >= times[0] - TIME_TOLERANCE] for own in aligned.states]
     laws = sorted({s.law for own in window for s in own})
     law = laws[0] if len(laws) == 1 else None
     law_from = "robot logs" if law else f"the robot logs hold several laws: {', '.join(laws)}"
     return RobotLogReport(
         folder=str(folder),
-        trial=chosen.name,
+        trial=aligned.name,
         trials=[t.name for t in found],
         scenario=scenario.name,
         measured=SimSummary.of(law, len(times) - 1, metrics),
         law_from=law_from,
         dt=dt,
-        alignment=alignment,
+        alignment=aligned.alignment,
         robots=[
             _robot(rid, part, own, times[0] - off)
-            for rid, part, own, off in zip(ids, parts, window, offsets, strict=True)
+            for rid, part, own, off in zip(
+                aligned.ids, aligned.parts, window, aligned.offsets, strict=True
+            )
         ],
         missing=missing,
         forces_from=forces_from,
@@ -203,10 +254,15 @@ def _alignment(parts: list[RobotTrial]) -> tuple[str, list[float]]:
     return "several machines: each robot's clock mapped onto its machine's Unix clock", offsets
 
 
-def _grid(states: list[list[tuple[float, RobotState]]], offsets: list[float], dt: float) -> Array:
+def _grid(
+    states: list[list[tuple[float, RobotState]]],
+    offsets: list[float],
+    dt: float,
+    duration: float | None,
+) -> Array:
     """Instants every δt [s, aligned] from the leader's last update before its source moved
     (or the first instant every robot has a command) to the end of the last command every
-    robot logged."""
+    robot logged, or ``duration`` [s] after the start if that is sooner."""
     commanded = max(own[0][1].command_time + off for own, off in zip(states, offsets, strict=True))
     moves = []
     for own in states:
@@ -219,6 +275,8 @@ def _grid(states: list[list[tuple[float, RobotState]]], offsets: list[float], dt
         own[-1][1].command_time + own[-1][1].hold_after + off
         for own, off in zip(states, offsets, strict=True)
     )
+    if duration is not None:
+        end = min(end, start + duration)
     count = int(np.floor((end - start) / dt + TIME_TOLERANCE)) + 1
     if count < 2:
         raise UserError("--robot-logs: the trial's logs overlap for less than two updates")

@@ -6,9 +6,10 @@ start time) in index order, each front to back as ``salvage`` reads a cut-off fi
 cut by SIGKILL or power loss gives what it flushed. Other MCAP files (recordings) are skipped.
 
 A robot's trial begins when it accepts an opening goal (``cohesive up`` sends one to every
-robot) and lasts until its next one or the end of its log. The robots' trials are one trial
-when their opening goals were logged within ``TRIAL_GAP`` of each other on the Unix clock, each
-robot once; a trial is named by the UTC time of its first opening goal. Nothing here analyses.
+robot) and lasts until it accepts a stop, or its next opening goal, or its log ends. The robots'
+trials are one trial when their opening goals were logged within ``TRIAL_GAP`` of each other on
+the Unix clock, each robot once; a trial is named by the UTC time of its first opening goal.
+Nothing here analyses.
 """
 
 from __future__ import annotations
@@ -82,6 +83,8 @@ class AgentRun:
     )
     """Each command received (None: malformed) and the reply it got (None: none logged)."""
     openings: list[Opening] = field(default_factory=list)
+    stops: list[int] = field(default_factory=list)
+    """Agent times [ns] of the stop commands it accepted."""
     dropped: int = 0
     """Messages the log itself dropped (its buffer was full, or the disk failed)."""
     undecodable: Counter[str] = field(default_factory=Counter)
@@ -102,12 +105,13 @@ class RobotTrial:
     run: AgentRun
     opening: Opening
     until: int | None
-    """Agent time of the run's next opening goal [ns], None: to the end of its log."""
+    """Agent time [ns] of the first stop it accepted after the opening, or of its next opening
+    goal; None: to the end of its log."""
 
     def covers(self, stamp: Stamped) -> bool:
         """Whether a message logged at ``stamp`` belongs to this trial."""
         after = stamp.agent_time >= self.opening.at.agent_time
-        return after and (self.until is None or stamp.agent_time < self.until)
+        return after and (self.until is None or stamp.agent_time <= self.until)
 
 
 @dataclass(frozen=True)
@@ -201,8 +205,12 @@ def _command(
     scenario: str | None,
 ) -> None:
     run.commands.append((stamp, command, reply))
-    if command is not None and command.kind == "goal" and command.opening and reply.accepted:
+    if command is None or not reply.accepted:
+        return
+    if command.kind == "goal" and command.opening:
         run.openings.append(Opening(stamp, scenario))
+    elif command.kind == "stop":
+        run.stops.append(stamp.agent_time)
 
 
 def trials(runs: list[AgentRun]) -> list[LoggedTrial]:
@@ -210,8 +218,10 @@ def trials(runs: list[AgentRun]) -> list[LoggedTrial]:
     parts: list[RobotTrial] = []
     for run in runs:
         for k, opening in enumerate(run.openings):
-            until = run.openings[k + 1].at.agent_time if k + 1 < len(run.openings) else None
-            parts.append(RobotTrial(run, opening, until))
+            begun = opening.at.agent_time
+            ends = [t for t in run.stops if t > begun]
+            ends += [run.openings[k + 1].at.agent_time] if k + 1 < len(run.openings) else []
+            parts.append(RobotTrial(run, opening, min(ends, default=None)))
     parts.sort(key=lambda part: part.opening.at.log_time)
     found: list[LoggedTrial] = []
     first = 0

@@ -15,8 +15,9 @@ With --robot-logs DIR instead of recordings, the same metrics come from the robo
 black-box logs (cohesive agent --log-dir, cohesive up --robot-logs), gathered from the robots
 into DIR: each robot's positions where its commands took it and its own force readings, on one
 time line (one machine: its monotonic clock; several: each robot's clock mapped onto its
-machine's Unix clock, which NTP keeps in step), from the leader's goal on. A trial begins with
-the robots' opening goal; the latest trial in DIR is taken unless --trial names another, and
+machine's Unix clock, which NTP keeps in step), from the leader's goal to the robots' stop or
+for --duration. A trial begins with the robots' opening goal; the latest trial in DIR is
+taken unless --trial names another, and
 the report says which. Per robot: its loop jitter, overruns, faults, refused commands and what
 its log dropped. No figures.
 
@@ -31,6 +32,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO
+
+from cohesive.cli.flags import positive
 
 if TYPE_CHECKING:
     from cohesive.viewer.report import RobotReport, TrialReport
@@ -55,6 +58,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="TIME",
         help="--robot-logs: the trial to report, named by its opening goal's UTC time as the "
         "report prints it (default: the latest in DIR)",
+    )
+    parser.add_argument(
+        "--duration",
+        type=positive,
+        metavar="S",
+        help="--robot-logs: measure S seconds from the goal [s] (default: to the trial's end, "
+        "the robots' stop)",
     )
     parser.add_argument(
         "--out",
@@ -84,9 +94,10 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     if args.robot_logs is not None:
         if args.files:
             raise UserError("FILE: give recordings or --robot-logs DIR, not both")
-        return _robot_logs(Path(args.robot_logs), args.trial, args.json, out)
-    if args.trial is not None:
-        raise UserError("--trial: it picks a trial of --robot-logs DIR; give --robot-logs too")
+        return _robot_logs(Path(args.robot_logs), args.trial, args.duration, args.json, out)
+    for flag, value in (("--trial", args.trial), ("--duration", args.duration)):
+        if value is not None:
+            raise UserError(f"{flag}: it is for --robot-logs DIR; give --robot-logs too")
     if not args.files:
         raise UserError("FILE: give a recording (or two), or --robot-logs DIR")
     if len(args.files) > 2:
@@ -113,13 +124,15 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     return 0
 
 
-def _robot_logs(folder: Path, trial: str | None, as_json: bool, out: TextIO) -> int:
+def _robot_logs(
+    folder: Path, trial: str | None, duration: float | None, as_json: bool, out: TextIO
+) -> int:
     """Report one trial from the robots' logs under ``folder``."""
     import json
 
     from cohesive.viewer.robot_log_report import analyse_logs
 
-    report = analyse_logs(folder, trial)
+    report = analyse_logs(folder, trial, duration)
     if as_json:
         json.dump(report.summary(), out)
         out.write("\n")

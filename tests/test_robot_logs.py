@@ -1,0 +1,126 @@
+"""`cohesive report --robot-logs`: a trial's metrics from the robots' own black-box logs, which
+`cohesive up --robot-logs DIR` has its agents write. Two lockstep trials into one folder give
+`cohesive sim`'s numbers for each law (the latest by default, the other by --trial). An
+emulated real-time trial's logs give the positions its recording holds at the twin's instants,
+and the D̄ and f̄ of its recording within the spread that sampling at other instants causes;
+judged on an unstalled trial (``unstalled`` of tests/runtime.py)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from cohesive.protocols.snapshots import snapshot_arrays
+from cohesive.viewer.recorded import read_recording
+from cohesive.viewer.robot_log_report import aligned_trial
+from tests.conftest import Outcome
+from tests.runtime import RT_FLAGS, free_endpoint, unstalled
+
+PAPER = "scenarios/paper.toml"
+METRICS = ("max_deformation_m", "max_force_n", "max_speed_m_s")
+PHASE_SPREAD = {"max_deformation_m": 0.05, "max_force_n": 0.08}
+"""Real time: the logs' D̄ and f̄ within these fractions of the recording's. The twin samples
+every robot at its own ticks, the logs' report at the leader's, and a hardware robot's position
+jumps by up to 1.4 mm (p99) where each new command restates its measured position: over 12
+sampling phases of 5 emulated paper trials the logs' D̄ was −2.7 to +4.1 % off the recording's,
+and f̄ −6.5 to +2.9 %."""
+POSITION_AGREEMENT_M = 3e-4
+"""At the twin's own instants, the median over snapshots of the largest difference between the
+logs' positions and the recorded ones [m]: 0.09 mm measured (a robot at 0.03 m/s moves 0.9 mm
+in one δt, so a clock misaligned by δt shows)."""
+
+
+def _cohesive(*args: str, timeout: float = 180.0) -> dict[str, Any]:
+    done = subprocess.run(
+        [sys.executable, "-m", "cohesive.cli", *args], capture_output=True, text=True,
+        timeout=timeout,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    result: dict[str, Any] = json.loads(done.stdout)
+    return result
+
+
+def _in_process(cohesive: Callable[..., Outcome], *args: str) -> dict[str, Any]:
+    """``cohesive ARGS… --json`` run in this process (no start-up of its own): its JSON."""
+    outcome = cohesive(*args, "--json")
+    assert outcome.code == 0, outcome.err
+    result: dict[str, Any] = outcome.json()
+    return result
+
+
+def test_lockstep_trials_logs_give_the_simulators_metrics(
+    tmp_path: Path, cohesive: Callable[..., Outcome]
+) -> None:
+    logs = tmp_path / "logs"
+    for law in ("dsr", "baseline"):
+        _cohesive(
+            "up", PAPER, "--clock", "lockstep", "--duration", "1", "--law", law, "--json",
+            "--robot-logs", str(logs), "--listen", free_endpoint(),
+        )  # fmt: skip
+    latest = _in_process(cohesive, "report", "--robot-logs", str(logs))
+    assert len(latest["trials"]) == 2
+    assert latest["trial"] == latest["trials"][1]
+    earlier = latest["trials"][0]
+    first = _in_process(cohesive, "report", "--robot-logs", str(logs), "--trial", earlier)
+    for report, law in ((first, "dsr"), (latest, "baseline")):
+        simulated = _in_process(cohesive, "sim", PAPER, "--duration", "1", "--law", law)
+        assert report["law"] == law
+        assert report["steps"] == simulated["steps"]
+        for name in METRICS:
+            assert math.isclose(report[name], simulated[name], rel_tol=1e-9), (name, law)
+        assert report["alignment"].startswith("lockstep")
+        assert report["missing"] == []
+        assert set(report["robots"]) == {"r1", "r2", "r3", "r4"}
+        assert all(robot["refused"] == [] for robot in report["robots"].values())
+
+
+@pytest.mark.slow
+def test_an_emulated_realtime_trials_logs_agree_with_its_recording(
+    tmp_path: Path, cohesive: Callable[..., Outcome]
+) -> None:
+    def trial() -> tuple[dict[str, Any], Path]:
+        folder = Path(tmp_path / f"trial{len(list(tmp_path.iterdir()))}")
+        folder.mkdir()
+        result = _cohesive(
+            "up", PAPER, "--emulate", "all", "--clock", "realtime", "--duration", "5",
+            "--record", str(folder / "trial.mcap"), "--robot-logs", str(folder / "logs"),
+            "--json", *RT_FLAGS, "--listen", free_endpoint(),
+        )  # fmt: skip
+        return result, folder
+
+    result, folder = unstalled(trial, lambda done: float(done[0]["loop_jitter_p99_ms"]))
+    assert result["hardware"] == ["r1", "r2", "r3", "r4"]
+    recorded = _in_process(cohesive, "report", str(folder / "trial.mcap"))
+    window = f"{recorded['steps'] * recorded['dt_s']:.6f}"
+    logs = str(folder / "logs")
+    logged = _in_process(cohesive, "report", "--robot-logs", logs, "--duration", window)
+    assert logged["alignment"].startswith("one machine")
+    assert logged["law"] == recorded["law"] == "dsr"
+    for name, spread in PHASE_SPREAD.items():
+        off = logged[name] / recorded[name] - 1.0
+        assert abs(off) <= spread, f"{name}: logs {logged[name]}, recording {recorded[name]}"
+    for robot in logged["robots"].values():
+        assert robot["loop_jitter_p99_ms"] is not None
+        assert robot["log_dropped"] == 0
+        assert robot["states"] > 0
+
+    # At the twin's own instants the logs give the positions the twin recorded.
+    aligned, _ = aligned_trial(Path(logs))
+    snapshots = read_recording(folder / "trial.mcap").snapshots
+    unix_minus_monotonic = np.median(
+        [(s.log_time - s.agent_time) / 1e9 for part in aligned.parts for s, _ in part.run.timings]
+    )
+    received = np.array([s.log_time / 1e9 - unix_minus_monotonic for s in snapshots])
+    twin_times = np.array([s.message.time for s in snapshots])
+    instants = twin_times + np.median(received - twin_times)
+    recorded_positions = np.stack([snapshot_arrays(s.message, 4).positions for s in snapshots])
+    errors = np.abs(aligned.positions(instants) - recorded_positions).max(axis=(1, 2))
+    assert np.median(errors) <= POSITION_AGREEMENT_M, np.percentile(errors, [50, 90, 99])
