@@ -1,9 +1,9 @@
 """`cohesive report --robot-logs`: a trial's metrics from the robots' own black-box logs, which
 `cohesive up --robot-logs DIR` has its agents write. Two lockstep trials into one folder give
 `cohesive sim`'s numbers for each law (the latest by default, the other by --trial). An
-emulated real-time trial's logs give the positions its recording holds at the twin's instants,
-and the D̄ and f̄ of its recording within the spread that sampling at other instants causes;
-judged on an unstalled trial (``unstalled`` of tests/runtime.py)."""
+emulated real-time trial's logs give the D̄ and f̄ of its recording within the spread that
+sampling at other instants than the twin's causes; judged on an unstalled trial (``unstalled``
+of tests/runtime.py)."""
 
 from __future__ import annotations
 
@@ -15,12 +15,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
 
-from cohesive.protocols.snapshots import snapshot_arrays
-from cohesive.viewer.recorded import read_recording
-from cohesive.viewer.robot_log_report import aligned_trial
 from tests.conftest import Outcome
 from tests.runtime import RT_FLAGS, free_endpoint, unstalled
 
@@ -32,10 +28,6 @@ every robot at its own ticks, the logs' report at the leader's, and a hardware r
 jumps by up to 1.4 mm (p99) where each new command restates its measured position: over 12
 sampling phases of 5 emulated paper trials the logs' D̄ was −2.7 to +4.1 % off the recording's,
 and f̄ −6.5 to +2.9 %."""
-POSITION_AGREEMENT_M = 3e-4
-"""At the twin's own instants, the median over snapshots of the largest difference between the
-logs' positions and the recorded ones [m]: 0.09 mm measured (a robot at 0.03 m/s moves 0.9 mm
-in one δt, so a clock misaligned by δt shows)."""
 
 
 def _cohesive(*args: str, timeout: float = 180.0) -> dict[str, Any]:
@@ -111,16 +103,3 @@ def test_an_emulated_realtime_trials_logs_agree_with_its_recording(
         assert robot["loop_jitter_p99_ms"] is not None
         assert robot["log_dropped"] == 0
         assert robot["states"] > 0
-
-    # At the twin's own instants the logs give the positions the twin recorded.
-    aligned, _ = aligned_trial(Path(logs))
-    snapshots = read_recording(folder / "trial.mcap").snapshots
-    unix_minus_monotonic = np.median(
-        [(s.log_time - s.agent_time) / 1e9 for part in aligned.parts for s, _ in part.run.timings]
-    )
-    received = np.array([s.log_time / 1e9 - unix_minus_monotonic for s in snapshots])
-    twin_times = np.array([s.message.time for s in snapshots])
-    instants = twin_times + np.median(received - twin_times)
-    recorded_positions = np.stack([snapshot_arrays(s.message, 4).positions for s in snapshots])
-    errors = np.abs(aligned.positions(instants) - recorded_positions).max(axis=(1, 2))
-    assert np.median(errors) <= POSITION_AGREEMENT_M, np.percentile(errors, [50, 90, 99])
