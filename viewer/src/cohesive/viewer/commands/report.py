@@ -13,13 +13,12 @@ each robot (a panel per recording), the deformation D, the trajectory y_d and th
 
 With --robot-logs DIR instead of recordings, the same metrics come from the robots' own
 black-box logs (cohesive agent --log-dir, cohesive up --robot-logs), gathered from the robots
-into DIR: each robot's positions where its commands took it and its own force readings, on one
-time line (one machine: its monotonic clock; several: each robot's clock mapped onto its
-machine's Unix clock, which NTP keeps in step), from the leader's goal to the robots' stop or
-for --duration. A trial begins with the robots' opening goal; the latest trial in DIR is
-taken unless --trial names another, and
-the report says which. Per robot: its loop jitter, overruns, faults, refused commands and what
-its log dropped. No figures.
+into DIR: each robot where its commands took it, and the springs' forces there, on one time
+line (one machine: its monotonic clock; several: each robot's clock mapped onto its machine's
+Unix clock, which NTP keeps in step), from the leader's goal to the robots' stop or for
+--duration. A trial begins with the robots' opening goal; the latest trial in DIR is taken
+unless --trial names another, and the report says which. Per robot: its largest force reading,
+loop jitter, overruns, faults, refused commands and what its log dropped. No figures.
 
 examples:
   cohesive report trial.mcap
