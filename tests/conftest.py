@@ -1,9 +1,12 @@
-"""Shared fixtures: run the ``cohesive`` command in-process, and write scenario files."""
+"""Shared fixtures: run the ``cohesive`` command in-process, and write scenario files. Every
+agent a test starts keeps its black-box log in a folder of the test session's, not in the
+user's state folder."""
 
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+import os
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -25,6 +28,18 @@ class Outcome:
 
     def json(self) -> Any:
         return json.loads(self.out)
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _robot_logs_in_a_temporary_folder(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
+    """$STATE_DIRECTORY, the agents' default log folder, for the session (children inherit it)."""
+    previous = os.environ.get("STATE_DIRECTORY")
+    os.environ["STATE_DIRECTORY"] = str(tmp_path_factory.mktemp("robot-logs"))
+    yield
+    if previous is None:
+        del os.environ["STATE_DIRECTORY"]
+    else:
+        os.environ["STATE_DIRECTORY"] = previous
 
 
 @pytest.fixture

@@ -27,6 +27,7 @@ lockstep: the twin's step times m·δt).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime
 import os
 import re
@@ -272,6 +273,9 @@ class BlackBox:
         with self._drop_lock:
             self.dropped += len(self._buffer)
         self._buffer.clear()
+        if self._stream is not None:
+            with contextlib.suppress(OSError):
+                self._stream.close()
         print(
             f"cohesive agent: black-box log: writing {self.path} failed: "
             f"{exc.strerror or exc}; the log stops, the robot runs on",
