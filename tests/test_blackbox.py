@@ -1,11 +1,13 @@
 """The black-box log (``cohesive.agent.blackbox``) on its own: files rotate and stay within
 their total (the oldest go), a full buffer drops and counts, SIGKILL leaves a file readable up to
-its last flush, and a log folder that cannot be written is one line with exit code 2. Each file
-is read back with the report's reader (``cohesive.viewer.robot_logs``), and what it holds is
-compared with what the test logged."""
+its last flush, a disk that fails stops the log with one line and the rest is counted, and a
+log folder that cannot be written is one line with exit code 2. Each file is read back with the
+report's reader (``cohesive.viewer.robot_logs``), and what it holds is compared with what the
+test logged."""
 
 from __future__ import annotations
 
+import errno
 import subprocess
 import sys
 import textwrap
@@ -13,6 +15,9 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import pytest
+
+from cohesive.agent import blackbox
 from cohesive.agent.blackbox import BlackBox
 from cohesive.protocols.messages import RobotState
 from cohesive.viewer.robot_logs import read_logs
@@ -123,3 +128,23 @@ def test_a_log_folder_that_cannot_be_written_is_one_line_exit_2(
     assert result.code == 2
     assert "--log-total-size: 1 MiB is below --log-file-size (16 MiB)" in result.err
     assert result.err.count("\n") == 1, result.err
+
+
+def test_a_failing_disk_stops_the_log_with_one_line_and_counts_the_rest(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    def full(fd: int) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    box = BlackBox(tmp_path, "r1", "lab", "realtime", flush_period=0.02)
+    monkeypatch.setattr(blackbox.os, "fsync", full)
+    box.log(_state(0), 0.0)
+    _until(lambda: box.dropped == 1, "the unsynced message counted")
+    for step in range(1, 4):
+        box.log(_state(step), step * 0.03)  # never waits, never raises
+    box.close()
+    assert box.dropped == 4
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1, err
+    assert "black-box log: writing" in err
+    assert "No space left on device; the log stops, the robot runs on" in err

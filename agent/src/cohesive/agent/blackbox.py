@@ -185,7 +185,8 @@ class BlackBox:
         self._buffer: deque[Entry | _Metadata] = deque()
         self._drop_lock = threading.Lock()
         self.dropped = 0
-        """Messages not logged: the buffer was full, or the disk had failed."""
+        """Messages not logged: the buffer was full, or the disk failed before they were
+        synced."""
         self.written = 0
         """Messages written (writer thread)."""
         self.flushed = 0
@@ -270,8 +271,8 @@ class BlackBox:
 
     def _fail(self, exc: OSError) -> None:
         self._failed = True
-        with self._drop_lock:
-            self.dropped += len(self._buffer)
+        with self._drop_lock:  # what was not synced may not be on the disk: counted too
+            self.dropped += len(self._buffer) + self.written - self.flushed
         self._buffer.clear()
         if self._stream is not None:
             with contextlib.suppress(OSError):
