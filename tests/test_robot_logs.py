@@ -2,8 +2,9 @@
 `cohesive up --robot-logs DIR` has its agents write. Two lockstep trials into one folder give
 `cohesive sim`'s numbers for each law (the latest by default, the other by --trial). An
 emulated real-time trial's logs give the D̄ and f̄ of its recording within the spread that
-sampling at other instants than the twin's causes; judged on an unstalled trial (``unstalled``
-of tests/runtime.py)."""
+sampling at other instants than the twin's causes, and the same when each robot's clock is
+moved as if it ran on a machine of its own; judged on an unstalled trial (``unstalled`` of
+tests/runtime.py)."""
 
 from __future__ import annotations
 
@@ -15,13 +16,22 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import pytest
+from mcap.reader import make_reader
+from mcap.writer import Writer
 
+from cohesive.protocols.messages import RobotState, UpdateTiming, decode, encode
+from cohesive.protocols.recording_format import schema_name
 from tests.conftest import Outcome
 from tests.runtime import RT_FLAGS, free_endpoint, unstalled
 
 PAPER = "scenarios/paper.toml"
 METRICS = ("max_deformation_m", "max_force_n", "max_speed_m_s")
+ALIGNED = 1e-3
+"""Robots on machines of their own: D̄ and f̄ within this fraction of the one-machine report's
+(each clock is mapped onto the Unix clock by a median of the two clocks' differences, which the
+log reads microseconds apart: 1e-6 measured)."""
 PHASE_SPREAD = {"max_deformation_m": 0.05, "max_force_n": 0.08}
 """Real time: the logs' D̄ and f̄ within these fractions of the recording's. The twin samples
 every robot at its own ticks, the logs' report at the leader's, and a hardware robot's position
@@ -103,3 +113,54 @@ def test_an_emulated_realtime_trials_logs_agree_with_its_recording(
         assert robot["loop_jitter_p99_ms"] is not None
         assert robot["log_dropped"] == 0
         assert robot["states"] > 0
+
+    # The same logs as if each robot ran on a machine of its own, its clock seconds apart.
+    apart = tmp_path / "apart"
+    apart.mkdir()
+    for k, path in enumerate(sorted(Path(logs).iterdir())):
+        _on_another_machine(path, apart / path.name, shift=100.0 * (k + 1))
+    moved = _in_process(cohesive, "report", "--robot-logs", str(apart), "--duration", window)
+    assert moved["alignment"].startswith("several machines")
+    for name in PHASE_SPREAD:
+        assert math.isclose(moved[name], logged[name], rel_tol=ALIGNED), name
+
+
+def _on_another_machine(source: Path, target: Path, shift: float) -> None:
+    """Rewrite a black-box log as if its robot's clock read ``shift`` [s] more and it ran on a
+    machine of its own (another boot id); the Unix times stay."""
+    shifted = {
+        RobotState: ("time", "command_time"),
+        UpdateTiming: ("deadline", "began"),
+    }
+    with source.open("rb") as handle, target.open("xb") as output:
+        reader = make_reader(handle)
+        writer = Writer(output)
+        writer.start()
+        for record in reader.iter_metadata():
+            pairs = dict(record.metadata)
+            if record.name == "black box":
+                pairs["boot id"] = f"another machine {shift}"
+            writer.add_metadata(record.name, pairs)
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        for schema, channel, message in reader.iter_messages():
+            assert schema is not None
+            if channel.id not in channels:
+                if schema.id not in schemas:
+                    schemas[schema.id] = writer.register_schema(
+                        schema.name, schema.encoding, schema.data
+                    )
+                channels[channel.id] = writer.register_channel(
+                    channel.topic, channel.message_encoding, schemas[schema.id]
+                )
+            kind = next((k for k in shifted if schema_name(k) == schema.name), None)
+            data = message.data
+            if kind is not None:
+                decoded = decode(data, kind)
+                changes = {field: getattr(decoded, field) + shift for field in shifted[kind]}
+                data = encode(msgspec.structs.replace(decoded, **changes))
+            writer.add_message(
+                channels[channel.id], message.log_time, data,
+                message.publish_time + round(shift * 1e9),
+            )  # fmt: skip
+        writer.finish()  # type: ignore[no-untyped-call]
