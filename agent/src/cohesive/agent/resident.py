@@ -1,16 +1,16 @@
-"""A resident agent (``cohesive agent --config robot.toml``): it stays on its robot between
-trials and takes each trial from the operator as an offer.
+"""A resident agent (``cohesive agent --config robot.toml``): it stays on its robot between trials
+and takes each trial from the operator as an offer.
 
 Idle, it holds the robot at rest and reads its sensors every ``IDLE_PERIOD``, so a fault is
 reported (on its info queryable and its log) while no trial runs. An offer (``TrialOffer``) is
 checked against the robot's own limits (``cohesive.agent.offers``) and answered; an accepted one
 re-homes the robot and runs the trial in an ``AgentLoop`` on this thread, with the same law code
-as every agent. The trial ends at a stop command, once its duration from the opening goal is
-over, when its opening goal never comes, or when the twin or the operator (its token of the
-trial, ``keys.trial_operator``) goes, by the network or not: a robot whose law needs the twin's
-force, or that runs in lockstep, stops then; a hardware robot without coupling finishes
-the transport unless its config says ``on_network_loss = "stop"``. Then the robot stops and the
-agent is idle again, still present.
+as every agent, into a black-box log of its own (``cohesive.agent.blackbox``). The trial ends at
+a stop command, once its duration from the opening goal is over, when its opening goal never
+comes, or when the twin or the operator (its token of the trial, ``keys.trial_operator``) goes,
+by the network or not: a robot whose law needs the twin's force, or that runs in lockstep, stops
+then; a hardware robot without coupling finishes the transport unless its config says
+``on_network_loss = "stop"``. Then the robot stops and the agent is idle again, still present.
 
 Its loop pings systemd's watchdog (``cohesive.agent.service``) idle as in a trial, so a hung
 loop is caught either way. Threading: ``run`` and every trial run on the caller's thread. Zenoh
@@ -19,16 +19,19 @@ callbacks only queue an offer, answer a busy one, or set events; ``describe`` on
 
 from __future__ import annotations
 
+import contextlib
 import queue
 import sys
 import threading
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
 from typing import TextIO
 
 import zenoh
 
+from cohesive.agent.blackbox import BlackBox
 from cohesive.agent.clock import FakeClock, MonotonicClock
 from cohesive.agent.drivers import Coupled, Driver, HeldForce, SimDriver
 from cohesive.agent.loop import AgentLoop
@@ -38,6 +41,7 @@ from cohesive.agent.sensing import QueriedForce
 from cohesive.agent.service import Notifier
 from cohesive.agent.transport import Inbound, ZenohTransport
 from cohesive.protocols import keys
+from cohesive.protocols.errors import UserError
 from cohesive.protocols.messages import (
     VERSION,
     MessageError,
@@ -87,6 +91,7 @@ class ResidentAgent:
         driver: Driver | None,
         dropped: Counter[str],
         notifier: Notifier | None = None,
+        black_box: Callable[[str], BlackBox | None] = lambda clock: None,
         axes: int = 3,
         log: TextIO = sys.stderr,
     ) -> None:
@@ -96,6 +101,8 @@ class ResidentAgent:
         self._driver = driver
         self._dropped = dropped
         self._notifier = notifier or Notifier()
+        self._black_box = black_box
+        """Opens the black-box log of one trial for its clock (None: no log)."""
         self._axes = axes
         self._log = log
         self._clock = MonotonicClock()
@@ -268,7 +275,18 @@ class ResidentAgent:
                     self._session, self._fleet, robot_id, timeout, self._dropped, "coupling"
                 )
                 driver = Coupled(driver, coupling)
-        with ZenohTransport(self._session, self._fleet, robot_id, lockstep) as transport:
+        try:
+            box = self._black_box(offer.clock)
+        except UserError as exc:
+            self._answer(query, f"could not open its black-box log: {exc}")
+            return
+        with (
+            box or contextlib.nullcontext(),
+            ZenohTransport(self._session, self._fleet, robot_id, lockstep) as network,
+        ):
+            transport = box.tee(network, clock) if box else network
+            if box is not None:
+                box.scenario(f"trial {offer.trial}", offer.scenario)
             loop = AgentLoop(
                 scenario,
                 robot_id,
@@ -281,6 +299,7 @@ class ResidentAgent:
                 self._dropped,
                 self._notifier,
             )
+            loop.timing = box.timing if box else None
             loop.end_on_stop = True
             loop.until = round((offer.duration + MARGIN) / scenario.dt)
             needs_network = lockstep or self._driver is None or offer.coupling

@@ -28,6 +28,7 @@ import argparse
 import sys
 from typing import TextIO
 
+from cohesive.agent.blackbox_flags import add_log_arguments
 from cohesive.agent.scheduling import add_rt_priority_argument
 from cohesive.cli.flags import add_trial_arguments
 from cohesive.protocols.session import add_network_arguments
@@ -82,6 +83,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     add_trial_arguments(parser)
     add_rt_priority_argument(parser)
+    add_log_arguments(parser)
     add_network_arguments(parser, "the robot's id")
 
 
@@ -122,6 +124,8 @@ def _run_resident(args: argparse.Namespace) -> int:
     import threading
     from collections import Counter
 
+    from cohesive.agent.blackbox import BlackBox, log_folder
+    from cohesive.agent.blackbox_flags import MiB
     from cohesive.agent.clock import MonotonicClock
     from cohesive.agent.drivers import Driver
     from cohesive.agent.presence import Presence
@@ -135,6 +139,17 @@ def _run_resident(args: argparse.Namespace) -> int:
 
     config = load_robot_config(args.config)
     options = network_options(args, config.id)
+    if args.log_dir is None and config.log_dir:
+        args.log_dir = config.log_dir
+    folder = log_folder(args)
+    sizes = (round(args.log_file_size * MiB), round(args.log_total_size * MiB))
+
+    def black_box(clock: str) -> BlackBox | None:
+        """One trial's black-box log, for its clock."""
+        if folder is None:
+            return None
+        return BlackBox(folder, config.id, options.fleet, clock, *sizes)
+
     apply_rt_priority(args.rt_priority, lock_memory=True)
     notifier = Notifier.from_environment()
     dropped: Counter[str] = Counter()
@@ -158,7 +173,9 @@ def _run_resident(args: argparse.Namespace) -> int:
         if driver is not None:
             driver.connect()
         try:
-            resident = ResidentAgent(config, session, options.fleet, driver, dropped, notifier)
+            resident = ResidentAgent(
+                config, session, options.fleet, driver, dropped, notifier, black_box
+            )
             with Presence(session, options.fleet, config.id, resident.describe) as presence:
                 presence.announce()
                 where = f"serial on {config.port}" if config.port else "sim"
@@ -181,9 +198,11 @@ def _run_resident(args: argparse.Namespace) -> int:
 
 def _run_scenario(args: argparse.Namespace) -> int:
     """``cohesive agent SCENARIO --robot ID``: one trial's agent, until stopped."""
+    import contextlib
     import gc
     from collections import Counter
 
+    from cohesive.agent.blackbox import open_black_box
     from cohesive.agent.clock import FakeClock, MonotonicClock
     from cohesive.agent.drivers import Coupled, Driver, HeldForce, SimDriver
     from cohesive.agent.gains import check_law, file_origins, pinned_eigenvalues
@@ -217,7 +236,8 @@ def _run_scenario(args: argparse.Namespace) -> int:
     options = network_options(args, args.robot)
     lockstep = args.clock == "lockstep"
     apply_rt_priority(args.rt_priority, lock_memory=True)
-    with open_session(options, "client") as session:
+    box = open_black_box(args, args.robot, options.fleet, args.clock)
+    with open_session(options, "client") as session, box or contextlib.nullcontext():
         clock = FakeClock() if lockstep else MonotonicClock()
         held = HeldForce() if lockstep else None
         timeout = SENSE_TIMEOUT * scenario.dt
@@ -237,10 +257,11 @@ def _run_scenario(args: argparse.Namespace) -> int:
             forces = held or QueriedForce(session, options.fleet, args.robot, timeout, dropped)
             driver = SimDriver(clock, forces, scenario.hardware.max_speed)
         with (
-            ZenohTransport(session, options.fleet, args.robot, lockstep) as transport,
+            ZenohTransport(session, options.fleet, args.robot, lockstep) as network,
             driver,
         ):
             notifier = Notifier.from_environment()
+            transport = box.tee(network, clock) if box else network
             loop = AgentLoop(
                 scenario,
                 args.robot,
@@ -253,6 +274,7 @@ def _run_scenario(args: argparse.Namespace) -> int:
                 dropped,
                 notifier,
             )
+            loop.timing = box.timing if box else None
             loop.opened = not args.opening_goal
             describe = scenario_agent_info(loop, args.driver, args.port or "")
             with Presence(session, options.fleet, args.robot, describe) as presence:
