@@ -32,12 +32,11 @@ ALIGNED = 1e-3
 """Robots on machines of their own: D̄ and f̄ within this fraction of the one-machine report's
 (each clock is mapped onto the Unix clock by a median of the two clocks' differences, which the
 log reads microseconds apart: 1e-6 measured)."""
-PHASE_SPREAD = {"max_deformation_m": 0.05, "max_force_n": 0.08}
-"""Real time: the logs' D̄ and f̄ within these fractions of the recording's. The twin samples
-every robot at its own ticks, the logs' report at the leader's, and a hardware robot's position
-jumps by up to 1.4 mm (p99) where each new command restates its measured position: over 12
-sampling phases of 5 emulated paper trials the logs' D̄ was −2.7 to +4.1 % off the recording's,
-and f̄ −6.5 to +2.9 %."""
+PHASE_SPREAD = {"max_deformation_m": 0.01, "max_force_n": 0.01}
+"""Real time: the logs' D̄ and f̄ within these fractions of the recording's (the issue's bound).
+The twin samples SAMPLE_PHASE·δt after the leader's readings and the logs' report at the same
+instants (``cohesive.twin.metrics.SAMPLE_PHASE``); 6 emulated paper trials (/tmp/rl.sh 6) gave
+D̄ −0.15 to +0.13 % and f̄ −0.43 to +0.30 % off. At another phase D̄ moved by −2.7 to +4.1 %."""
 
 
 def _cohesive(*args: str, timeout: float = 180.0) -> dict[str, Any]:

@@ -94,6 +94,14 @@ def _running_max(current: float, value: float) -> float:
     return max(current, value)
 
 
+SAMPLE_PHASE = 0.5
+"""Real time: the twin samples the network this fraction of δt after each reading of its first
+leader with an agent (scenario order), and a report from the robots' own logs samples them at
+the same instants, so that both see the same positions (a hardware robot's position jumps by up
+to about 1.4 mm where each command restates its measurement; sampled at another phase, D̄ moved
+by −2.7 to +4.1 %). Half a period keeps the twin's tick off the leader's update."""
+
+
 SETTLING_BAND = 0.02
 """Settled means within 2 % of the step's size of the final position, and staying there."""
 

@@ -39,7 +39,7 @@ from cohesive.protocols.messages import (
     decode,
 )
 from cohesive.protocols.scenario import Law, Scenario
-from cohesive.twin.metrics import deformation
+from cohesive.twin.metrics import SAMPLE_PHASE, deformation
 from cohesive.twin.network import Network
 from cohesive.twin.node import TwinNode
 from cohesive.twin.virtual import VirtualRobots, new_source
@@ -315,18 +315,21 @@ class Twin:
 
     def run_realtime(self) -> None:
         """Tick the virtual robots every δt with absolute deadlines until the steps are done;
-        they count from the trial's opening goal (``opened``), however late it comes."""
+        they count from the trial's opening goal (``opened``), however late it comes, and from
+        then on fall SAMPLE_PHASE·δt after the leader's readings (``_locked_grid``)."""
         dt = self.scenario.dt
         start = self.clock.now()
+        grid = start  # deadlines grid + index·δt, locked to the leader at the opening goal
         last = self.steps if self.opened else None
         index = 0
         while last is None or index <= last:
-            self.clock.sleep_until(start + index * dt)
+            self.clock.sleep_until(grid + index * dt)
             if self.finished.is_set():
                 return
             self.handle_commands()
             if last is None and self.opened:
                 last = index + self.steps
+                grid = self._locked_grid(grid, index + 1)
             self.check_presence()
             now = self.clock.now()
             positions = self.positions_at(now)
@@ -339,6 +342,28 @@ class Twin:
             if self.robots_running:
                 self.source.advance()
             index += 1
+
+    def _locked_grid(self, grid: float, index: int) -> float:
+        """The deadline grid [s] moved by at most δt/2 so that deadline ``index`` falls
+        SAMPLE_PHASE·δt after a reading of the first leader with an agent (its states' clock
+        mapped onto this one); unchanged without one, or before its first state."""
+        dt = self.scenario.dt
+        leader = next(
+            (
+                robot.id
+                for robot in self.scenario.robots
+                if robot.leader_stiffness is not None and robot.id in self.agent_index
+            ),
+            None,
+        )
+        with self.node.lock:
+            received = None if leader is None else self.node.latest.get(leader)
+        if received is None:
+            return grid
+        state = received.state
+        reading = state.time + received.commanded - state.command_time
+        shift = (reading + SAMPLE_PHASE * dt - (grid + index * dt)) % dt
+        return grid + (shift - dt if shift > dt / 2 else shift)
 
     def answer_sensing(self, query: Any) -> None:
         """Answer one soft robot's force reading (called on the sense queryable's thread)."""

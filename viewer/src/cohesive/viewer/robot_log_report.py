@@ -1,5 +1,5 @@
-"""A trial's report from the robots' own black-box logs: the metrics of ``cohesive sim`` (D̄,
-f̄, the largest speed, the 2 % settling time) and each robot's timing, faults and commands.
+"""A trial's report from the robots' own black-box logs: the metrics of ``cohesive sim`` (D̄, f̄,
+the largest speed, the 2 % settling time) and each robot's timing, faults and commands.
 
 Clocks. Each robot logs its own clock. Robots whose logs share a Linux boot id ran on one
 machine and share its CLOCK_MONOTONIC, and a lockstep trial's clocks are all the twin's step
@@ -10,20 +10,20 @@ machines' Unix clocks are trusted to agree (NTP keeps a LAN within about a milli
 report names the alignment it used. Not each robot's opening goal: a robot takes it at its next
 update, up to δt late, which would shift the robots by up to δt against each other.
 
-Metrics. On a grid every δt from the leader's last update before its virtual source moves (as
-a recording's window begins) to where the last command every robot logged ends (or for a
-given duration), each robot is
-where its last command had taken it (``Motion``, as the twin extrapolates every robot), and the
-forces are the scenario's springs' at those positions, as the twin computes them (a recording's
-f̄ too; a hardware robot's own readings add sensor noise, and are reported per robot). Without
-every robot's log, the forces are the robots' last readings. ``observed_metrics`` then
-computes the metrics as for a recording, so
-a lockstep trial's logs give the simulator's numbers. Robots of the scenario without a log are
-left out, and named. Pure apart from reading the folder.
+Metrics. On a grid every δt from the first leader's last update before its virtual source moves
+(as a recording's window begins; in real time SAMPLE_PHASE·δt later, where the twin samples) to
+where the last command every robot logged ends (or for a given duration), each robot is where
+its last command had taken it (``Motion``, as the twin extrapolates every robot), and the forces
+are the scenario's springs' at those positions, as the twin computes them (a recording's f̄ too;
+a hardware robot's own readings add sensor noise, and are reported per robot). Without every
+robot's log, the forces are the robots' last readings. ``observed_metrics`` then computes the
+metrics as for a recording, so a lockstep trial's logs give the simulator's numbers. Robots of
+the scenario without a log are left out, and named. Pure apart from reading the folder.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -35,7 +35,7 @@ from cohesive.agent.motion import Motion
 from cohesive.protocols.errors import UserError
 from cohesive.protocols.messages import RobotState
 from cohesive.protocols.scenario import Scenario, parse_scenario
-from cohesive.twin.metrics import observed_metrics
+from cohesive.twin.metrics import SAMPLE_PHASE, observed_metrics
 from cohesive.twin.network import Network
 from cohesive.twin.simulate import SimSummary
 from cohesive.viewer.robot_logs import LoggedTrial, RobotTrial, pick, read_logs, trials
@@ -188,7 +188,7 @@ def analyse_logs(
     aligned, found = aligned_trial(folder, trial)
     scenario = aligned.scenario
     dt = scenario.dt
-    times = _grid(aligned.states, aligned.offsets, dt, duration)
+    times = _grid(aligned.states, aligned.offsets, dt, duration, aligned.lockstep)
     positions = aligned.positions(times)
     missing = [rid for rid in scenario.robot_ids if rid not in aligned.ids]
     if missing:
@@ -259,10 +259,12 @@ def _grid(
     offsets: list[float],
     dt: float,
     duration: float | None,
+    lockstep: bool,
 ) -> Array:
-    """Instants every δt [s, aligned] from the leader's last update before its source moved
-    (or the first instant every robot has a command) to the end of the last command every
-    robot logged, or ``duration`` [s] after the start if that is sooner."""
+    """Instants every δt [s, aligned] from the first leader's (scenario order) last update
+    before its source moved, in real time SAMPLE_PHASE·δt later as the twin samples (or the
+    first instant every robot has a command), to the end of the last command every robot
+    logged, or ``duration`` [s] after the start if that is sooner."""
     commanded = max(own[0][1].command_time + off for own, off in zip(states, offsets, strict=True))
     moves = []
     for own in states:
@@ -270,7 +272,11 @@ def _grid(
         moved = next((k for k, (_, y) in enumerate(sources) if y != sources[0][1]), None)
         if moved is not None:
             moves.append(sources[moved - 1][0])
-    start = max(commanded, min(moves)) if moves else commanded
+    if not moves:
+        start = commanded
+    else:  # the first leader's reading, then SAMPLE_PHASE later in real time, as the twin
+        start = moves[0] + (0.0 if lockstep else SAMPLE_PHASE * dt)
+        start += dt * max(0, math.ceil((commanded - start) / dt - TIME_TOLERANCE))
     end = min(
         own[-1][1].command_time + own[-1][1].hold_after + off
         for own, off in zip(states, offsets, strict=True)
