@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import socket
 import subprocess
+import sys
 import time
 from collections.abc import Callable
 from typing import Any, TypeVar
@@ -130,3 +132,14 @@ def jitter_ms(result: dict[str, Any]) -> float:
     """The loop jitter p99 [ms] a ``cohesive up --json`` result reports, its agents' largest."""
     value: float = result["loop_jitter_p99_ms"]
     return value
+
+
+def cohesive_json(*args: str, timeout: float = 180.0) -> dict[str, Any]:
+    """Run ``cohesive ARGS…`` as a process; its JSON output, once it exits 0."""
+    done = subprocess.run(
+        [sys.executable, "-m", "cohesive.cli", *args], capture_output=True, text=True,
+        timeout=timeout,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    result: dict[str, Any] = json.loads(done.stdout)
+    return result

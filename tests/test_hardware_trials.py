@@ -18,7 +18,6 @@ within 0.7–1.6 × the simulator's. Each check fails the baseline law run in pl
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 from pathlib import Path
@@ -27,7 +26,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.runtime import RT_FLAGS, dsr_problem, free_endpoint, jitter_ms, unstalled
+from tests.runtime import RT_FLAGS, cohesive_json, dsr_problem, free_endpoint, jitter_ms, unstalled
 
 pytestmark = pytest.mark.slow
 
@@ -38,19 +37,9 @@ BASELINE_MARGIN = 0.10
 """The baseline's D̄ within this fraction of the simulator's."""
 
 
-def _cohesive(*args: str, timeout: float) -> dict[str, Any]:
-    done = subprocess.run(
-        [sys.executable, "-m", "cohesive.cli", *args], capture_output=True, text=True,
-        timeout=timeout,
-    )  # fmt: skip
-    assert done.returncode == 0, done.stderr
-    result: dict[str, Any] = json.loads(done.stdout)
-    return result
-
-
 def _simulated(duration: float) -> dict[str, float]:
     """The simulator's D̄ [m] for each law over ``duration`` [s]."""
-    both = _cohesive(
+    both = cohesive_json(
         "sim", PAPER, "--compare", "--duration", f"{duration:g}", "--json", timeout=120
     )
     return {law: both[law]["max_deformation_m"] for law in ("baseline", "dsr")}
@@ -67,7 +56,7 @@ def test_mixed_trial_two_emulated_robots_and_two_soft_agents() -> None:
     simulated = _simulated(DURATION)
 
     def trial(law: str) -> dict[str, Any]:
-        return _cohesive(
+        return cohesive_json(
             "up", PAPER, "--emulate", "r1,r2", "--clock", "realtime", "--duration",
             str(DURATION), "--law", law, "--json", *RT_FLAGS, "--listen", free_endpoint(),
             timeout=180,
@@ -89,7 +78,7 @@ def test_mixed_trial_two_emulated_robots_and_two_soft_agents() -> None:
 
 def test_repeated_trials_report_mean_and_spread_for_both_laws() -> None:
     simulated = _simulated(DURATION)
-    summary = _cohesive(
+    summary = cohesive_json(
         "trials", PAPER, "--emulate", "all", "--repeat", "2", "--duration", str(DURATION),
         "--json", *RT_FLAGS, "--listen", free_endpoint(), timeout=600,
     )  # fmt: skip
@@ -123,7 +112,7 @@ def test_robots_on_given_serial_ports(tmp_path: Path) -> None:
         ports = dict(line.split() for line in iter(emulator.stdout.readline, "ready\n"))
         assert set(ports) == {"r3", "r4"}
         result = unstalled(
-            lambda: _cohesive(
+            lambda: cohesive_json(
                 "up", PAPER, "--serial", f"r3={ports['r3']}", "--serial", f"r4={ports['r4']}",
                 "--agents", "none", "--duration", "3", "--json", *RT_FLAGS, "--listen",
                 free_endpoint(), timeout=120,

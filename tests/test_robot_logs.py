@@ -8,10 +8,7 @@ tests/runtime.py)."""
 
 from __future__ import annotations
 
-import json
 import math
-import subprocess
-import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -24,7 +21,7 @@ from mcap.writer import Writer
 from cohesive.protocols.messages import RobotState, UpdateTiming, decode, encode
 from cohesive.protocols.recording_format import schema_name
 from tests.conftest import Outcome
-from tests.runtime import RT_FLAGS, free_endpoint, unstalled
+from tests.runtime import RT_FLAGS, cohesive_json, free_endpoint, unstalled
 
 PAPER = "scenarios/paper.toml"
 METRICS = ("max_deformation_m", "max_force_n", "max_speed_m_s")
@@ -37,16 +34,6 @@ PHASE_SPREAD = {"max_deformation_m": 0.01, "max_force_n": 0.01}
 The twin samples SAMPLE_PHASE·δt after the leader's readings and the logs' report at the same
 instants (``cohesive.twin.metrics.SAMPLE_PHASE``); 6 emulated paper trials (/tmp/rl.sh 6) gave
 D̄ −0.15 to +0.13 % and f̄ −0.43 to +0.30 % off. At another phase D̄ moved by −2.7 to +4.1 %."""
-
-
-def _cohesive(*args: str, timeout: float = 180.0) -> dict[str, Any]:
-    done = subprocess.run(
-        [sys.executable, "-m", "cohesive.cli", *args], capture_output=True, text=True,
-        timeout=timeout,
-    )  # fmt: skip
-    assert done.returncode == 0, done.stderr
-    result: dict[str, Any] = json.loads(done.stdout)
-    return result
 
 
 def _in_process(cohesive: Callable[..., Outcome], *args: str) -> dict[str, Any]:
@@ -62,7 +49,7 @@ def test_lockstep_trials_logs_give_the_simulators_metrics(
 ) -> None:
     logs = tmp_path / "logs"
     for law in ("dsr", "baseline"):
-        _cohesive(
+        cohesive_json(
             "up", PAPER, "--clock", "lockstep", "--duration", "1", "--law", law, "--json",
             "--robot-logs", str(logs), "--listen", free_endpoint(),
         )  # fmt: skip
@@ -90,7 +77,7 @@ def test_an_emulated_realtime_trials_logs_agree_with_its_recording(
     def trial() -> tuple[dict[str, Any], Path]:
         folder = Path(tmp_path / f"trial{len(list(tmp_path.iterdir()))}")
         folder.mkdir()
-        result = _cohesive(
+        result = cohesive_json(
             "up", PAPER, "--emulate", "all", "--clock", "realtime", "--duration", "5",
             "--record", str(folder / "trial.mcap"), "--robot-logs", str(folder / "logs"),
             "--json", *RT_FLAGS, "--listen", free_endpoint(),

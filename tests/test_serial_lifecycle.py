@@ -78,9 +78,11 @@ def test_an_mcu_restart_mid_trial_stops_the_robot_until_it_is_rehomed(tmp_path: 
             thread.start()
             try:
                 _wait_for(lambda: emulator.firmware[0].commands > 10, 5, "the trial to run")
-                time.sleep(0.5)  # under way: the leader r1 is moving towards its goal
-                moving = float(np.linalg.norm(emulator.physics.velocity[0]))
-                assert moving > 0.005
+                _wait_for(  # under way: the leader r1 is moving towards its goal
+                    lambda: float(np.linalg.norm(emulator.physics.velocity[0])) > 0.005,
+                    5,
+                    "the leader to move",
+                )
                 emulator.restart(ROBOT)
                 restarted = time.monotonic()
                 _wait_for(lambda: bool(loop.fault), 1, "the fault")

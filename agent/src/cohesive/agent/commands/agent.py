@@ -26,12 +26,17 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import TextIO
+from collections.abc import Callable
+from typing import TYPE_CHECKING, TextIO
 
 from cohesive.agent.blackbox_flags import add_log_arguments
 from cohesive.agent.scheduling import add_rt_priority_argument
 from cohesive.cli.flags import add_trial_arguments
 from cohesive.protocols.session import add_network_arguments
+
+if TYPE_CHECKING:
+    from cohesive.agent.presence import Presence
+    from cohesive.agent.service import Notifier
 
 SENSE_TIMEOUT = 0.5
 """A soft robot waits this fraction of δt for its force; a reading later than that is missed,
@@ -120,7 +125,6 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
 
 def _run_resident(args: argparse.Namespace) -> int:
     """``cohesive agent --config``: resident until stopped."""
-    import gc
     import threading
     from collections import Counter
 
@@ -176,20 +180,18 @@ def _run_resident(args: argparse.Namespace) -> int:
             resident = ResidentAgent(
                 config, session, options.fleet, driver, dropped, notifier, black_box
             )
+            where = f"serial on {config.port}" if config.port else "sim"
             with Presence(session, options.fleet, config.id, resident.describe) as presence:
-                presence.announce()
-                where = f"serial on {config.port}" if config.port else "sim"
-                notifier.ready(f"{config.id} (resident, {where}): idle")
-                print(
-                    f"cohesive agent: {config.id} (resident, {where}) on fleet {options.fleet!r}: "
-                    f"idle, waiting for a trial (cohesive up --resident {config.id})",
-                    file=sys.stderr,
-                    flush=True,
+                _present_and_run(
+                    presence,
+                    notifier,
+                    f"{config.id} (resident, {where})",
+                    options.fleet,
+                    "idle",
+                    f"waiting for a trial (cohesive up --resident {config.id})",
+                    resident.stop,
+                    resident.run,
                 )
-                gc.freeze()  # what start-up allocated is never collected: shorter pauses
-                with stop_on_signals(resident.stop):
-                    resident.run()
-                notifier.stopping(f"{config.id}: stopping the robot and closing the session")
         finally:
             if driver is not None:
                 driver.close()
@@ -199,7 +201,6 @@ def _run_resident(args: argparse.Namespace) -> int:
 def _run_scenario(args: argparse.Namespace) -> int:
     """``cohesive agent SCENARIO --robot ID``: one trial's agent, until stopped."""
     import contextlib
-    import gc
     from collections import Counter
 
     from cohesive.agent.blackbox import open_black_box
@@ -208,7 +209,6 @@ def _run_scenario(args: argparse.Namespace) -> int:
     from cohesive.agent.gains import check_law, file_origins, pinned_eigenvalues
     from cohesive.agent.loop import AgentLoop
     from cohesive.agent.presence import Presence, scenario_agent_info
-    from cohesive.agent.process import stop_on_signals
     from cohesive.agent.scheduling import apply_rt_priority
     from cohesive.agent.sensing import QueriedForce
     from cohesive.agent.serial_driver import LinkConfig, SerialDriver
@@ -278,19 +278,43 @@ def _run_scenario(args: argparse.Namespace) -> int:
             loop.opened = not args.opening_goal
             describe = scenario_agent_info(loop, args.driver, args.port or "")
             with Presence(session, options.fleet, args.robot, describe) as presence:
-                presence.announce()
-                notifier.ready(f"{args.robot} ({args.driver}, {args.clock}): at rest")
-                print(
-                    f"cohesive agent: {args.robot} ({args.driver}, {args.clock}) on fleet "
-                    f"{options.fleet!r}: at rest, waiting for a start command (cohesive up)",
-                    file=sys.stderr,
-                    flush=True,
+                _present_and_run(
+                    presence,
+                    notifier,
+                    f"{args.robot} ({args.driver}, {args.clock})",
+                    options.fleet,
+                    "at rest",
+                    "waiting for a start command (cohesive up)",
+                    loop.stop,
+                    loop.run_lockstep if lockstep else loop.run_realtime,
                 )
-                gc.freeze()  # what start-up allocated is never collected: shorter pauses
-                with stop_on_signals(loop.stop):
-                    if lockstep:
-                        loop.run_lockstep()
-                    else:
-                        loop.run_realtime()
-                notifier.stopping(f"{args.robot}: stopping the robot and closing the session")
     return 0
+
+
+def _present_and_run(
+    presence: Presence,
+    notifier: Notifier,
+    robot: str,
+    fleet: str,
+    state: str,
+    waiting: str,
+    stop: Callable[[], None],
+    run: Callable[[], None],
+) -> None:
+    """Announce the robot (``robot`` names it), tell systemd its ``state`` and the user what it
+    is ``waiting`` for too, and ``run`` until SIGTERM or SIGINT calls ``stop``."""
+    import gc
+
+    from cohesive.agent.process import stop_on_signals
+
+    presence.announce()
+    notifier.ready(f"{robot}: {state}")
+    print(
+        f"cohesive agent: {robot} on fleet {fleet!r}: {state}, {waiting}",
+        file=sys.stderr,
+        flush=True,
+    )
+    gc.freeze()  # what start-up allocated is never collected: shorter pauses in the loop
+    with stop_on_signals(stop):
+        run()
+    notifier.stopping(f"{robot}: stopping the robot and closing the session")
