@@ -74,11 +74,14 @@ class TwinNode:
         self.lost: list[str] = []
         """Robots whose token went away, in order."""
         self.latest: dict[str, Received] = {}
+        self.previous: dict[str, Received] = {}
+        """Real time: each robot's state before its latest, for an instant before that one's
+        command went out."""
         self._offsets: dict[str, OffsetEstimate] = {}
         """Real time: each robot's clock offset."""
         self.step_states: queue.SimpleQueue[dict[str, RobotState]] = queue.SimpleQueue()
         """Lockstep: each awaited step's states (robot id → state), once all have arrived; real
-        time reads only ``latest``."""
+        time reads only ``latest`` and ``previous``."""
         self._awaited_step = -1
         self._awaited: set[str] = set()
         """Robots whose state of ``_awaited_step`` has not arrived yet."""
@@ -150,6 +153,8 @@ class TwinNode:
                     self.dropped["state_clock"] += 1
                     return
                 commanded = state.command_time + offset
+            if (last := self.latest.get(state.robot)) is not None:
+                self.previous[state.robot] = last
             self.latest[state.robot] = Received(state, now, commanded)
             step = self._gather(state) if self._lockstep else None
         if step is not None:

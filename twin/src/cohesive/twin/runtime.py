@@ -235,7 +235,7 @@ class Twin:
 
     def positions_at(self, when: float, robots: npt.NDArray[np.intp] | None = None) -> Array:
         """Positions [m] at ``when`` of ``robots`` (scenario indices; default: all), each
-        following its last command."""
+        following its last command sent by then."""
         targets = np.arange(self.network.size) if robots is None else robots
         origin, velocity = np.zeros((len(targets), 3)), np.zeros((len(targets), 3))
         since, hold = np.zeros(len(targets)), np.zeros(len(targets))  # unheard agents: at home
@@ -243,7 +243,10 @@ class Twin:
         virtual = slots >= 0
         with self.node.lock:
             for row in np.flatnonzero(~virtual):
-                received = self.node.latest.get(self.network.ids[targets[row]])
+                robot_id = self.network.ids[targets[row]]
+                received = self.node.latest.get(robot_id)
+                if received is not None and received.commanded > when:
+                    received = self.node.previous.get(robot_id, received)
                 if received is not None:
                     origin[row] = received.state.origin
                     velocity[row] = received.state.velocity
@@ -331,14 +334,14 @@ class Twin:
                 last = index + self.steps
                 grid = self._locked_grid(grid, index + 1)
             self.check_presence()
-            now = self.clock.now()
-            positions = self.positions_at(now)
+            at = grid + index * dt  # the tick's instant, however late this wakes
+            positions = self.positions_at(at)
             forces = self.network.forces(positions)
             velocity = self.virtual.velocities(positions, forces, self.source.value)
             self._report_faults()
             with self.node.lock:
-                self.motion = Motion(positions[self.virtual.indices], velocity, now, dt)
-            self._publish(index, now - start, positions, forces)
+                self.motion = Motion(positions[self.virtual.indices], velocity, at, dt)
+            self._publish(index, at - start, positions, forces)
             if self.robots_running:
                 self.source.advance()
             index += 1
