@@ -22,6 +22,10 @@ from typing import TextIO
 from cohesive.agent.scheduling import add_rt_priority_argument
 from cohesive.protocols.session import add_router_arguments
 
+SHUTDOWN_LIMIT = 5.0
+"""Seconds closing the router's session may take (Zenoh's close waits for a frozen client);
+then it exits all the same."""
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cohesive router``."""
@@ -31,7 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace, out: TextIO) -> int:
     """Route until SIGINT or SIGTERM; returns the exit code."""
-    from cohesive.agent.process import stop_on_signals
+    from cohesive.agent.process import give_up_after, stop_on_signals
     from cohesive.agent.scheduling import apply_rt_priority
     from cohesive.protocols.session import open_session, router_options
     from cohesive.twin.security.acl import router_settings
@@ -39,9 +43,15 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     options = router_options(args)
     apply_rt_priority(args.rt_priority)  # Zenoh's threads, which carry the trial's traffic
     done = threading.Event()
-    with open_session(options, "router", router_settings(options)), stop_on_signals(done.set):
-        out.write(f"router listening on {', '.join(options.listening)}\n")
-        out.flush()
-        done.wait()
+    with stop_on_signals(done.set):
+        session = open_session(options, "router", router_settings(options))
+        try:
+            out.write(f"router listening on {', '.join(options.listening)}\n")
+            out.flush()
+            done.wait()
+        finally:
+            watch = give_up_after(SHUTDOWN_LIMIT, "cohesive router")
+            session.close()  # type: ignore[no-untyped-call]
+            watch.cancel()
     print("router stopped", file=sys.stderr)
     return 0
