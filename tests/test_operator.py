@@ -46,7 +46,12 @@ def _router(endpoint: str) -> Iterator[subprocess.Popen[str]]:
         yield router
     finally:
         router.send_signal(signal.SIGINT)
-        router.communicate(timeout=20)
+        try:
+            router.communicate(timeout=20)
+        finally:
+            if router.poll() is None:  # it hung: fail, and leave no process behind
+                router.kill()
+                router.wait()
 
 
 def test_goal_and_stop_reach_every_robot() -> None:
