@@ -25,8 +25,11 @@ RT_PRIORITY = 10
 measures the control system, not the stalls other processes on a 2-core machine cause."""
 RT_FLAGS = ["--realtime-priority", str(RT_PRIORITY)]
 """The flag that gives a command's control processes RT_PRIORITY."""
-ATTEMPTS = 4
+ATTEMPTS = 6
 """Real-time trials run until one was not stalled, at most this many."""
+STALL_PAUSE = 3.0
+"""Seconds to wait after a stalled trial before the next: stalls of the virtual machine's host
+come in spells (full suites here saw four trials in a row stalled at 25–29 ms, then none)."""
 STALL_MS = 10.0
 """A trial whose agents' loop jitter p99 passed this [ms], a third of δt, was stalled."""
 
@@ -118,6 +121,7 @@ def unstalled(trial: Callable[[], Result], jitter_ms: Callable[[Result], float])
         if (jitter := jitter_ms(result)) <= STALL_MS:
             return result
         stalled.append(round(jitter, 1))
+        time.sleep(STALL_PAUSE)  # bounded: ATTEMPTS pauses at most
     raise AssertionError(f"every trial was stalled: loop jitter p99 {stalled} ms > {STALL_MS} ms")
 
 
