@@ -86,8 +86,12 @@ def test_tare_sign_scale_and_readings_carried_to_the_read(
             start = time.monotonic()
             for k in range(40):  # the robot moves at ``velocity`` in position-target steps
                 deadline = start + (k + 1) * scenario.dt
+                before = emulator.physics.position[row].copy()
                 reading = driver.read()
-                errors.append(reading.position - emulator.physics.position[row])
+                after = emulator.physics.position[row].copy()
+                # Off where the rig went during the read (a stall of this test widens that).
+                low, high = np.minimum(before, after), np.maximum(before, after)
+                errors.append(reading.position - np.clip(reading.position, low, high))
                 driver.command(np.array(velocity), deadline - time.monotonic())
                 _sleep_until(deadline)
             time.sleep(0.3)
