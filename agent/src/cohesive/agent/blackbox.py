@@ -37,7 +37,6 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass
-from importlib import metadata
 from pathlib import Path
 from typing import IO
 
@@ -45,6 +44,7 @@ from mcap.writer import CompressionType, Writer
 
 from cohesive.agent.blackbox_flags import FILE_SIZE_MIB, TOTAL_SIZE_MIB, MiB, default_log_dir
 from cohesive.agent.clock import Clock
+from cohesive.agent.presence import agent_version
 from cohesive.agent.transport import Inbound, TickHandler, Transport
 from cohesive.protocols import keys
 from cohesive.protocols.errors import UserError
@@ -140,13 +140,6 @@ def _boot_id() -> str:
         return ""
 
 
-def _version() -> str:
-    try:
-        return metadata.version("cohesive-agent")
-    except metadata.PackageNotFoundError:
-        return "unknown"
-
-
 class BlackBox:
     """One robot's log files in ``folder``; ``close`` it on every exit path (it writes what is
     buffered and finishes the file). ``clock`` names the agent's clock (realtime, lockstep);
@@ -181,7 +174,7 @@ class BlackBox:
             "started": started.isoformat(timespec="seconds"),
             "log time": "Unix time when logged [ns]",
             "publish time": "the agent's clock [ns]",
-            "cohesive-agent version": _version(),
+            "cohesive-agent version": agent_version(),
         }
         self._scenario: dict[str, str] | None = None
         self._topics: dict[type[Message], str] = {

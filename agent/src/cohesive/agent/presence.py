@@ -8,11 +8,12 @@ what ``describe`` returns, on Zenoh's callback thread: ``describe`` must only re
 
 from __future__ import annotations
 
+import functools
 import importlib.metadata
 import os
 import socket
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import zenoh
 
@@ -29,12 +30,19 @@ HOST = socket.gethostname()
 PID = os.getpid()
 
 
+@functools.cache
 def agent_version() -> str:
-    """The installed cohesive-agent package's version."""
+    """The installed cohesive-agent package's version (looked up once: every info query and
+    black-box file asks)."""
     try:
         return importlib.metadata.version("cohesive-agent")
     except importlib.metadata.PackageNotFoundError:
         return "unknown"
+
+
+def own_info(**fields: Any) -> RobotInfo:
+    """This process's RobotInfo: its host, pid and versions, and ``fields``."""
+    return RobotInfo(host=HOST, pid=PID, version=agent_version(), protocol=VERSION, **fields)
 
 
 def robot_info(session: zenoh.Session, fleet: str, robot_id: str, timeout: float) -> RobotInfo:
@@ -71,12 +79,8 @@ def scenario_agent_info(loop: AgentLoop, driver: str, port: str) -> Callable[[],
 
     def describe() -> RobotInfo:
         fault = loop.fault or loop.halted
-        return RobotInfo(
+        return own_info(
             robot=loop.robot_id,
-            host=HOST,
-            pid=PID,
-            version=agent_version(),
-            protocol=VERSION,
             driver="serial" if driver == "serial" else "sim",
             port=port,
             axes=3,

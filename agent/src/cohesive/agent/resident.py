@@ -36,14 +36,13 @@ from cohesive.agent.clock import FakeClock, MonotonicClock
 from cohesive.agent.drivers import Coupled, Driver, HeldForce, SimDriver
 from cohesive.agent.loop import AgentLoop
 from cohesive.agent.offers import Accepted, check_offer
-from cohesive.agent.presence import HOST, PID, agent_version
+from cohesive.agent.presence import own_info
 from cohesive.agent.sensing import QueriedForce
 from cohesive.agent.service import Notifier
 from cohesive.agent.transport import Inbound, ZenohTransport
 from cohesive.protocols import keys
 from cohesive.protocols.errors import UserError
 from cohesive.protocols.messages import (
-    VERSION,
     MessageError,
     OfferReply,
     RobotInfo,
@@ -127,12 +126,8 @@ class ResidentAgent:
             state = "running" if loop.running else "ready"
             health, sensed = loop.last_health, loop.last_reading
         config = self.config
-        return RobotInfo(
+        return own_info(
             robot=config.id,
-            host=HOST,
-            pid=PID,
-            version=agent_version(),
-            protocol=VERSION,
             driver=config.driver,
             port=config.port,
             axes=self._axes,
