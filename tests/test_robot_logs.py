@@ -113,7 +113,7 @@ def test_an_emulated_realtime_trials_logs_agree_with_its_recording(
 
 def _on_another_machine(source: Path, target: Path, shift: float) -> None:
     """Rewrite a black-box log as if its robot's clock read ``shift`` [s] more and it ran on a
-    machine of its own (another boot id); the Unix times stay."""
+    machine of its own (another monotonic clock); the Unix times stay."""
     shifted = {
         RobotState: ("time", "command_time"),
         UpdateTiming: ("deadline", "began"),
@@ -125,7 +125,7 @@ def _on_another_machine(source: Path, target: Path, shift: float) -> None:
         for record in reader.iter_metadata():
             pairs = dict(record.metadata)
             if record.name == "black box":
-                pairs["boot id"] = f"another machine {shift}"
+                pairs["monotonic clock"] = f"another machine {shift}"
             writer.add_metadata(record.name, pairs)
         schemas: dict[int, int] = {}
         channels: dict[int, int] = {}

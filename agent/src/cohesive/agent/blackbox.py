@@ -18,10 +18,10 @@ with one line on stderr; the robot runs on, and what follows is counted as dropp
 
 Files: ``<robot>-<UTC start>-<index>.mcap`` in the log folder. One past ``file_size`` bytes is
 finished and the next index begun; the robot's oldest files are deleted while together they
-exceed ``total_size``. Each file starts with the "black box" metadata (robot, fleet, host, boot
-id, clock) and the scenario's, so each reads alone. Log time is the Unix time [ns] when the
-message was logged; publish time is the agent's own clock [ns] (real time: CLOCK_MONOTONIC;
-lockstep: the twin's step times m·δt).
+exceed ``total_size``. Each file starts with the "black box" metadata (robot, fleet, host,
+monotonic clock, clock) and the scenario's, so each reads alone. Log time is the Unix time [ns]
+when the message was logged; publish time is the agent's own clock [ns] (real time:
+CLOCK_MONOTONIC; lockstep: the twin's step times m·δt).
 """
 
 from __future__ import annotations
@@ -75,7 +75,9 @@ LOG_INFO = "black box"
 DROPS = "black box drops"
 END = "black box end"
 BOOT_ID = Path("/proc/sys/kernel/random/boot_id")
-"""Linux's id of this boot: logs that share it share one CLOCK_MONOTONIC."""
+"""Linux's id of this boot."""
+TIME_NAMESPACE = Path("/proc/self/ns/time")
+"""This process's time namespace, which may offset CLOCK_MONOTONIC from the boot's."""
 _STAMP = "%Y%m%dT%H%M%SZ"
 
 Entry = tuple[str, Message | bytes, int, int]
@@ -133,9 +135,11 @@ def open_black_box(
     return box
 
 
-def _boot_id() -> str:
+def monotonic_clock_id() -> str:
+    """Which CLOCK_MONOTONIC this process reads: its boot's id and its time namespace's inode.
+    Logs that share it share one monotonic clock; "" where Linux does not say."""
     try:
-        return BOOT_ID.read_text(encoding="ascii").strip()
+        return f"{BOOT_ID.read_text(encoding='ascii').strip()}/{TIME_NAMESPACE.stat().st_ino}"
     except OSError:
         return ""
 
@@ -169,7 +173,7 @@ class BlackBox:
             "robot": robot_id,
             "fleet": fleet,
             "host": socket.gethostname(),
-            "boot id": _boot_id(),
+            "monotonic clock": monotonic_clock_id(),
             "clock": clock,
             "started": started.isoformat(timespec="seconds"),
             "log time": "Unix time when logged [ns]",

@@ -1,14 +1,15 @@
 """A trial's report from the robots' own black-box logs: the metrics of ``cohesive sim`` (D̄, f̄,
 the largest speed, the 2 % settling time) and each robot's timing, faults and commands.
 
-Clocks. Each robot logs its own clock. Robots whose logs share a Linux boot id ran on one
-machine and share its CLOCK_MONOTONIC, and a lockstep trial's clocks are all the twin's step
-times m·δt: their times are compared as they are. Robots on several machines have unrelated
-monotonic clocks: each robot's is mapped onto its machine's Unix clock by the median difference
-between the two over its trial's messages (both are read when a message is logged), and the
-machines' Unix clocks are trusted to agree (NTP keeps a LAN within about a millisecond). The
-report names the alignment it used. Not each robot's opening goal: a robot takes it at its next
-update, up to δt late, which would shift the robots by up to δt against each other.
+Clocks. Each robot logs its own clock. Robots whose logs name one monotonic clock (a Linux boot
+id and time namespace) ran on one machine and share its CLOCK_MONOTONIC, and a lockstep trial's
+clocks are all the twin's step times m·δt: their times are compared as they are. Robots on
+several machines have unrelated monotonic clocks: each robot's is mapped onto its machine's
+Unix clock by the median difference between the two over its trial's messages (both are read
+when a message is logged), and the machines' Unix clocks are trusted to agree (NTP keeps a LAN
+within about a millisecond). The report names the alignment it used. Not each robot's opening
+goal: a robot takes it at its next update, up to δt late, which would shift the robots by up to
+δt against each other.
 
 Metrics. On a grid every δt from the first leader's last update before its virtual source moves
 (as a recording's window begins; in real time SAMPLE_PHASE·δt later, where the twin samples) to
@@ -242,8 +243,8 @@ def _alignment(parts: list[RobotTrial]) -> tuple[str, list[float]]:
     """How the robots' clocks are put on one time line, and each robot's offset [s]."""
     if all(part.run.clock == "lockstep" for part in parts):
         return "lockstep: every robot on the twin's step times", [0.0] * len(parts)
-    boots = {part.run.info.get("boot id", "") for part in parts}
-    if len(boots) == 1 and "" not in boots:
+    clocks = {part.run.info.get("monotonic clock", "") for part in parts}
+    if len(clocks) == 1 and "" not in clocks:
         return "one machine: every robot on its CLOCK_MONOTONIC", [0.0] * len(parts)
     offsets = []
     for part in parts:
