@@ -45,6 +45,9 @@ THROWAWAY_KEYS = object()
 throwaway key folder that the command makes for itself."""
 LEASE_MS = 1000
 """Link lease [ms]; with 4 keep-alives per lease a silent peer is dropped in about 1 s."""
+RETRY_MAX_MS = 1000
+"""Longest wait between attempts to reach the router again [ms]: a robot whose network comes
+back is present again within about a second (Zenoh's default backs off to 4 s)."""
 
 Mode = Literal["router", "peer", "client"]
 
@@ -101,6 +104,11 @@ DEFAULTS: dict[str, object] = {
     "scouting/gossip/enabled": False,
     "transport/link/tx/lease": LEASE_MS,
     "transport/link/tx/keep_alive": 4,
+    "connect/retry": {
+        "period_init_ms": 250,
+        "period_max_ms": RETRY_MAX_MS,
+        "period_increase_factor": 2,
+    },
 }
 """The embedded defaults (Zenoh config key → value); a --zenoh-config file overrides each one it
 sets and keeps the others."""
