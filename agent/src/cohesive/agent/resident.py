@@ -151,10 +151,18 @@ class ResidentAgent:
         self._answer(query, f"busy: in trial {trial.offer.trial} until it ends")
 
     def _answer(
-        self, query: zenoh.Query, reason: str, differences: dict[str, str] | None = None
+        self,
+        query: zenoh.Query,
+        reason: str,
+        differences: dict[str, str] | None = None,
+        carries_on: bool = False,
     ) -> None:
         reply = OfferReply(
-            robot=self.config.id, accepted=not reason, reason=reason, differences=differences or {}
+            robot=self.config.id,
+            accepted=not reason,
+            reason=reason,
+            differences=differences or {},
+            carries_on=carries_on,
         )
         query.reply(keys.robot_offer(self._fleet, self.config.id), encode(reply))
         query.drop()  # type: ignore[no-untyped-call]
@@ -307,7 +315,8 @@ class ResidentAgent:
                 partial(self._on_operator, trial),
                 history=True,
             )
-            self._answer(query, "", accepted.differences)
+            carries_on = not needs_network and self.config.on_network_loss == "finish"
+            self._answer(query, "", accepted.differences, carries_on)
             self._say(f"trial {offer.trial} accepted ({offer.clock}, {accepted.law.kind})")
             try:
                 if lockstep:

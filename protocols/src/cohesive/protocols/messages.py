@@ -195,6 +195,9 @@ class OfferReply(Message, frozen=True, kw_only=True):
     """Why the offer was refused."""
     differences: dict[str, str] = msgspec.field(default_factory=dict)
     """Field → how the robot's own config differs from the scenario, where its own wins."""
+    carries_on: bool = False
+    """Whether it finishes the trial by itself when the network goes: a hardware robot with no
+    coupling whose config says ``on_network_loss = "finish"``."""
 
 
 RobotPhase = Literal["idle", "ready", "running", "fault"]
@@ -252,6 +255,8 @@ class TwinStatus(Message, frozen=True, kw_only=True):
     faults: dict[str, str] = msgspec.field(default_factory=dict)
     """Robot id → why that robot the twin simulates stopped itself for the rest of the trial
     (its target would have left the workspace); agents report theirs in their own state."""
+    lost: list[str] = msgspec.field(default_factory=list)
+    """For "failed": the robots whose agents' tokens went (the agent or the network is gone)."""
 
 
 class MessageError(ValueError):

@@ -91,11 +91,12 @@ def invite(
     offer: TrialOffer,
     progress: Callable[[str], None],
     announce: Callable[[str], None],
-) -> None:
+) -> list[str]:
     """Offer the trial to every resident robot; InvitationError at the first that refuses or does
     not answer. Each difference a robot reports between its config and the scenario is
-    announced."""
+    announced. Returns the robots that finish the trial by themselves if the network goes."""
     progress(f"offering trial {offer.trial} to {', '.join(plan.resident)}")
+    carry_on = []
     for robot_id in plan.resident:
         coupling = robot_id in plan.hardware and plan.coupled(robot_id)
         robot_offer = msgspec.structs.replace(offer, coupling=coupling)
@@ -104,6 +105,9 @@ def invite(
             raise InvitationError(f"robot {robot_id} refused the trial: {reply.reason}")
         for field, difference in reply.differences.items():
             announce(f"{robot_id}: {field}: {difference}")
+        if reply.carries_on:
+            carry_on.append(robot_id)
+    return carry_on
 
 
 def _offer(session: zenoh.Session, fleet: str, robot_id: str, offer: TrialOffer) -> OfferReply:

@@ -70,6 +70,11 @@ WARMUP = 1.0
 """Real time: seconds the robots run at rest before the goal, so start-up stalls are over."""
 VERDICT_WAIT = 1.0
 """Seconds to wait for the twin to say why a trial failed before saying it ourselves."""
+LOSS_GATHER = 1.5
+"""Seconds without a further loss that the launcher waits, once it sees a robot lost, for the
+others a partition takes with it (their tokens go within about a lease, 1 s, of each other)."""
+LOSS_GATHER_MOST = 5.0
+"""The longest the launcher gathers lost robots [s]."""
 
 
 class LaunchError(RuntimeError):
@@ -86,6 +91,20 @@ class TrialStoppedError(LaunchError):
         self.metrics = metrics
         self.planned = planned
         """The steps the trial was to run."""
+
+
+class LostContactError(TrialStoppedError):
+    """The network to robots that finish the trial by themselves went: the trial goes on on the
+    robots, and their own logs hold it; ``metrics`` cover the steps seen until then."""
+
+    def __init__(self, lost: list[str], metrics: TrialMetrics | None, planned: int) -> None:
+        super().__init__(
+            f"lost contact with {', '.join(lost)}: they finish the trial by themselves "
+            "(hardware, no coupling), and their own logs hold it (cohesive report --robot-logs)",
+            metrics,
+            planned,
+        )
+        self.lost = lost
 
 
 @dataclass
@@ -322,6 +341,11 @@ class Launcher:
         then does ``close`` stop the fleet, never a trial it found running."""
         self._viewer: Child | None = None
         self._viewer_url = ""
+        self._carry_on: list[str] = []
+        """Invited robots that finish the trial by themselves if the network goes."""
+        self._left_alone = False
+        """Whether the trial went on without the launcher on robots it lost: ``close`` then
+        sends them no stop."""
 
     # --- network observation ------------------------------------------------------------
 
@@ -392,19 +416,22 @@ class Launcher:
 
     # --- the trial ----------------------------------------------------------------------
 
-    def _check_children(self) -> None:
-        """LaunchError when an agent died or vanished; the twin's own verdict is preferred."""
-        problem = ""
+    def _exited_child(self) -> str:
+        """What a child but the twin that exited said, or "" while they all run."""
         for child in self.children:
             code = child.process.poll()
             if code is not None and child.name in ("emulator", "recorder", "viewer"):
-                problem = f"the {child.name} exited (code {code}): {child.tail()}"
-                break
+                return f"the {child.name} exited (code {code}): {child.tail()}"
             if code is not None and child.name != "twin":
                 said = child.tail(1)
-                problem = f"robot {child.name}: its agent process exited (code {code})"
-                problem += f": {said}" if said else ""
-                break
+                return f"robot {child.name}: its agent process exited (code {code})" + (
+                    f": {said}" if said else ""
+                )
+        return ""
+
+    def _check_children(self) -> None:
+        """LaunchError when an agent died or vanished; the twin's own verdict is preferred."""
+        problem = self._exited_child()
         with self.observed.lock:
             lost = [rid for rid in self.observed.lost if rid in self.plan.agents]
         if lost and not problem:
@@ -504,7 +531,9 @@ class Launcher:
             operator_key = keys.trial_operator(self.fleet, offer.trial)
             self._entities.append(session.liveliness().declare_token(operator_key))
             try:
-                invitations.invite(session, self.fleet, plan, offer, self.progress, self.announce)
+                self._carry_on = invitations.invite(
+                    session, self.fleet, plan, offer, self.progress, self.announce
+                )
             except invitations.InvitationError as exc:
                 raise LaunchError(str(exc)) from None
         for robot_id in plan.spawned:
@@ -546,6 +575,7 @@ class Launcher:
             if realtime and self._snapshots_from(last)() == "":
                 break
             self._raise_if_stopped(first, steps)
+            self._raise_if_lost(first, steps)
             status = self._twin_phase("done")()
             if status == "":
                 break
@@ -599,14 +629,63 @@ class Launcher:
         """TrialStoppedError, with the metrics of the steps done, once the twin says "stopped"."""
         with self.observed.lock:
             status = self.observed.status
-            seen = set(self.observed.snapshots)
         if status is None or status.phase != "stopped":
             return
+        raise TrialStoppedError(status.reason, self._metrics_so_far(first, steps), self._planned)
+
+    def _metrics_so_far(self, first: int, steps: int) -> TrialMetrics | None:
+        """The metrics of the steps from ``first`` seen without a gap, None before the first."""
+        with self.observed.lock:
+            seen = set(self.observed.snapshots)
         done = first
         while done + 1 in seen and done + 1 <= first + steps:
             done += 1
-        metrics = self._metrics(first, done - first) if done > first else None
-        raise TrialStoppedError(status.reason, metrics, self._planned)
+        return self._metrics(first, done - first) if done > first else None
+
+    def _lost(self) -> list[str]:
+        """The agents' robots lost so far, by their tokens or by the twin's failure, in
+        scenario order."""
+        with self.observed.lock:
+            lost = set(self.observed.lost)
+            status = self.observed.status
+        if status is not None and status.phase == "failed":
+            lost.update(status.lost)
+        agents = set(self.plan.agents)
+        return [rid for rid in self.plan.scenario.robot_ids if rid in lost and rid in agents]
+
+    def _raise_if_lost(self, first: int, steps: int) -> None:
+        """Once robots are lost, and no more for LOSS_GATHER (the others a partition takes):
+        LostContactError when each finishes the trial by itself, else LaunchError naming those
+        that stop for want of the network."""
+        lost = self._lost()
+        if not lost:
+            return
+        now = time.monotonic()
+        quiet, most = now + LOSS_GATHER, now + LOSS_GATHER_MOST
+        while (now := time.monotonic()) < min(quiet, most):
+            self.observed.changed.wait(min(quiet, most) - now)
+            self.observed.changed.clear()
+            if len(more := self._lost()) > len(lost):
+                lost, quiet = more, time.monotonic() + LOSS_GATHER
+        if exited := self._exited_child():
+            raise LaunchError(exited)
+        lost = self._lost()
+        stopping = [rid for rid in lost if rid not in self._carry_on]
+        if not stopping:
+            self._left_alone = True
+            raise LostContactError(lost, self._metrics_so_far(first, steps), self._planned)
+        line = (
+            f"lost contact with {', '.join(lost)}: {', '.join(stopping)} "
+            + ("needs" if len(stopping) == 1 else "need")
+            + " the network (the twin's force or coupling) and "
+            + ("stops" if len(stopping) == 1 else "stop")
+        )
+        carrying = [rid for rid in lost if rid in self._carry_on]
+        if carrying:
+            line += f"; {', '.join(carrying)} " + (
+                "finishes the trial by itself" if len(carrying) == 1 else "finish the trial"
+            )
+        raise LaunchError(line)
 
     def _start_emulator(self, logs: Path) -> dict[str, str]:
         """Start ``cohesive emulate`` for the emulated robots; their ports once it is ready."""
@@ -715,7 +794,7 @@ class Launcher:
     def close(self) -> None:
         """Stop the robots, end every child but a viewer left open (``Viewing``) and close the
         router (every exit path)."""
-        if self._session is not None and self._began:
+        if self._session is not None and self._began and not self._left_alone:
             with contextlib.suppress(zenoh.ZError):
                 operator.send(self._session, self.fleet, Command(kind="stop"))
         for child in reversed(self.children):

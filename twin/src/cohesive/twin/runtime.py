@@ -54,6 +54,23 @@ STATUS_PERIOD = 1.0
 class TrialError(RuntimeError):
     """The trial cannot go on (a robot vanished, a lockstep step timed out)."""
 
+    lost: tuple[str, ...] = ()
+    """Robots whose agents' tokens went (the agent or the network to it is gone)."""
+
+
+class LostRobotsError(TrialError):
+    """Agents' tokens went: the agents, or the network to them, are gone."""
+
+    def __init__(self, lost: list[str]) -> None:
+        if len(lost) == 1:
+            super().__init__(f"robot {lost[0]} left the trial (its agent is gone)")
+        else:
+            super().__init__(
+                f"robots {', '.join(lost)} left the trial (their agents, or the network to "
+                "them, are gone)"
+            )
+        self.lost = tuple(lost)
+
 
 STOPPED_BY_OPERATOR = "stopped by operator"
 
@@ -111,8 +128,9 @@ class Twin:
         self._faults = 0
         """How many virtual robots' faults the last status carried."""
 
-    def status(self, phase: Phase, reason: str = "") -> None:
-        """Publish the twin's phase (and remember it for the periodic reports)."""
+    def status(self, phase: Phase, reason: str = "", lost: tuple[str, ...] = ()) -> None:
+        """Publish the twin's phase (and remember it for the periodic reports); ``lost``: the
+        robots whose agents a failure lost."""
         self._phase = phase
         self._last_status = self.clock.now()
         with self.node.lock:
@@ -126,6 +144,7 @@ class Twin:
                 reason=reason,
                 dropped=dropped,
                 faults=dict(self.virtual.faults),
+                lost=list(lost),
             )
         )
         self._faults = len(self.virtual.faults)
@@ -155,7 +174,7 @@ class Twin:
         with self.node.lock:
             lost = [rid for rid in self.node.lost if rid in self.agent_index]
         if lost:
-            raise TrialError(f"robot {lost[0]} left the trial (its agent is gone)")
+            raise LostRobotsError(lost)
 
     def handle_commands(self) -> None:
         """Answer queued commands for the twin and for the virtual robots, and repeat the

@@ -113,7 +113,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
                     else:
                         twin.run_realtime()
                 except TrialError as exc:
-                    twin.status("failed", str(exc))
+                    twin.status("failed", str(exc), exc.lost)
                     print(f"cohesive twin: error: {exc}", file=sys.stderr)
                     return 1
                 if twin.stop_reason:

@@ -20,7 +20,9 @@ A goal sent (cohesive goal) before the trial's own goal is out is refused: "tria
 yet". cohesive stop ends the trial early: up says so and prints the metrics of the steps done.
 
 exit codes: 0 the trial ran to its end; 1 it failed (the line names the robot or process and
-why); 2 a mistake in a flag or file; 4 stopped early by cohesive stop; 130 interrupted (Ctrl-C).
+why); 2 a mistake in a flag or file; 3 the network to the robots went and each finishes the
+trial by itself (hardware robots without coupling: their own logs hold it); 4 stopped early by
+cohesive stop; 130 interrupted (Ctrl-C).
 
 examples:
   cohesive up scenarios/paper.toml --clock lockstep --json
@@ -64,6 +66,9 @@ if TYPE_CHECKING:
 
 EXIT_FAILED = 1
 """The trial failed: the line says which robot or process, and why."""
+EXIT_LOST = 3
+"""The network to the trial's robots went, and each finishes the trial by itself: the metrics
+cover the steps seen until then, and the robots' own logs hold the rest."""
 EXIT_STOPPED = 4
 """A stop command (cohesive stop) or a signal to the twin ended the trial early."""
 CLOCK_HELP = (
@@ -247,7 +252,7 @@ def _hardware(args: argparse.Namespace, scenario: Scenario) -> tuple[dict[str, s
 
 def _trial(launcher: Launcher, args: argparse.Namespace, out: TextIO, tty: bool) -> int:
     """Run the trial and print its metrics; the exit code (EXIT_FAILED after saying why)."""
-    from cohesive.twin.launcher import LaunchError, TrialStoppedError
+    from cohesive.twin.launcher import LaunchError, LostContactError, TrialStoppedError
 
     stopped: TrialStoppedError | None = None
     try:
@@ -269,7 +274,9 @@ def _trial(launcher: Launcher, args: argparse.Namespace, out: TextIO, tty: bool)
         _say_stopped(stopped, metrics)
     if metrics is not None:
         _print_metrics(launcher, metrics, stopped, args.json, out)
-    return 0 if stopped is None else EXIT_STOPPED
+    if stopped is None:
+        return 0
+    return EXIT_LOST if isinstance(stopped, LostContactError) else EXIT_STOPPED
 
 
 def _say_stopped(stopped: TrialStoppedError, metrics: TrialMetrics | None) -> None:
@@ -307,6 +314,8 @@ def _summary(
     stopped: TrialStoppedError | None,
 ) -> dict[str, Any]:
     """The JSON object of ``cohesive up --json``."""
+    from cohesive.twin.launcher import LostContactError
+
     observed = launcher.observed
     return {
         "law": plan.law,
@@ -316,6 +325,7 @@ def _summary(
         "max_speed_m_s": metrics.max_speed,
         "steps": metrics.count - 1,
         "stopped": "" if stopped is None else stopped.reason,
+        "lost": stopped.lost if isinstance(stopped, LostContactError) else [],
         "clock": plan.clock,
         "agents": plan.agents,
         "hardware": plan.hardware,
