@@ -24,9 +24,8 @@ from cohesive.protocols import keys
 from cohesive.protocols.messages import RobotState, SensedForce, SenseRequest, decode, encode
 from cohesive.protocols.scenario import load_scenario
 from cohesive.protocols.session import NetworkOptions, open_session
-from cohesive.twin.clock_offset import offset_bound
 from cohesive.twin.network import Network
-from cohesive.twin.node import TwinNode
+from cohesive.twin.node import TwinNode, offset_bound
 from cohesive.twin.runtime import Twin
 from tests.runtime import free_endpoint
 

@@ -6,7 +6,8 @@ the restart (plus the drift it allows), and never earlier than the truth."""
 
 from __future__ import annotations
 
-from cohesive.agent.serial_driver import CLOCK_DRIFT, _SampleClock
+from cohesive.agent.serial_driver import _SampleClock
+from cohesive.protocols.clock_map import MAX_DRIFT
 
 PERIOD = 0.005
 """Seconds between reports."""
@@ -28,7 +29,7 @@ def _errors(clock: _SampleClock, mcu_times: list[float], host_offsets: list[floa
 
 
 def _within_bounds(errors: list[float], seconds: float) -> bool:
-    slack = CLOCK_DRIFT * seconds + 1e-6  # the allowed rise of the estimate, and µs rounding
+    slack = MAX_DRIFT * seconds + 1e-6  # the most a fitted drift carries it, and µs rounding
     return all(FASTEST - 1e-6 <= e <= FASTEST + slack for e in errors)
 
 

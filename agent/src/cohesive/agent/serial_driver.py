@@ -37,6 +37,7 @@ import serial
 from cohesive.agent.clock import Clock
 from cohesive.agent.drivers import Array, ConnectedOnEnter, Reading
 from cohesive.agent.motion import Motion
+from cohesive.protocols.clock_map import ClockMap
 from cohesive.protocols.errors import UserError
 from cohesive.protocols.serial_link import (
     LINK_VERSION,
@@ -70,8 +71,6 @@ MAX_DURATION_US = 0xFFFFFFFF
 FRESH_WAIT = 0.003
 """Seconds ``read`` waits for a fresh report when the latest is too old: when this process was
 the one that stalled, the next report is already on its way."""
-CLOCK_DRIFT = 1e-4
-"""How fast the MCU-to-host clock offset estimate may rise [s/s] (crystals drift ~50 ppm)."""
 CLOCK_WRAP = 1 << 32
 """The MCU clock's modulus [µs]."""
 RESTART_SLACK = 0.5
@@ -106,32 +105,32 @@ class LinkConfig:
 
 
 class _SampleClock:
-    """Maps the MCU's µs clock (wrapping at 2³²) onto the host clock: the offset is the
-    smallest (receipt − sample) seen, allowed to rise by ``CLOCK_DRIFT``. A new one is made at
-    each handshake. A report the map would place more than ``RESTART_SLACK`` after its own
-    receipt cannot come from the same clock: the MCU restarted (its clock went back, or it
-    jumped). The map then starts afresh and ``restarts`` counts it."""
+    """Maps the MCU's µs clock (wrapping at 2³²) onto the host clock with a ``ClockMap`` of
+    bound ``RESTART_SLACK``, which follows the crystals' drift. A new one is made at each
+    handshake. A report the map would place more than ``RESTART_SLACK`` after its own receipt
+    cannot come from the same clock: the MCU restarted (its clock went back, or it jumped). The
+    map then starts afresh and ``restarts`` counts it. One thread (the driver's lock)."""
 
     def __init__(self) -> None:
         self._last_raw: int | None = None
         self._mcu = 0.0
         """The last report's MCU time, unwrapped [s]."""
-        self._offset = 0.0
-        self._last_receipt = 0.0
+        self._map = ClockMap(RESTART_SLACK)
         self.restarts = 0
 
     def sample_time(self, raw_us: int, receipt: float) -> float:
+        """When [s, host clock] the report stamped ``raw_us`` [µs, MCU clock] received at
+        ``receipt`` [s, host clock] was sampled."""
         mcu = raw_us * 1e-6
-        drifted = 0.0
         if self._last_raw is not None:
             mcu = self._mcu + ((raw_us - self._last_raw) % CLOCK_WRAP) * 1e-6
-            drifted = self._offset + CLOCK_DRIFT * (receipt - self._last_receipt)
-            if mcu + drifted > receipt + RESTART_SLACK:
-                self.restarts += 1
-                self._last_raw, mcu = None, raw_us * 1e-6
-        self._offset = receipt - mcu if self._last_raw is None else min(drifted, receipt - mcu)
-        self._last_raw, self._mcu, self._last_receipt = raw_us, mcu, receipt
-        return mcu + self._offset
+        offset = self._map.update(receipt, mcu)
+        if offset is None:
+            self.restarts += 1
+            mcu = raw_us * 1e-6
+            offset = self._map.restart(receipt, mcu)
+        self._last_raw, self._mcu = raw_us, mcu
+        return mcu + offset
 
 
 class SerialDriver(ConnectedOnEnter):

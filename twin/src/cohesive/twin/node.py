@@ -5,8 +5,8 @@ Callbacks only record (presence, the latest state per robot, a lockstep step's s
 enqueue, except the sense queryable, which answers in place. The state callback hands a lockstep
 step over whole, once its last state arrives, so the loop wakes once per step. Malformed
 payloads are counted per key kind, and so are well-formed ones that lie: a state on another
-robot's key ("state"), or one whose send time would pull the robot's clock offset down by
-more than its bound ("state_clock", ``cohesive.twin.clock_offset``).
+robot's key ("state"), or one whose send time would pull the map of the robot's clock down by
+more than ``offset_bound`` ("state_clock", ``cohesive.protocols.clock_map``).
 """
 
 from __future__ import annotations
@@ -33,12 +33,23 @@ from cohesive.protocols.messages import (
     decode,
     encode,
 )
+from cohesive.protocols.clock_map import ClockMap
 from cohesive.protocols.sequence import SNAPSHOT_CACHE_SAMPLES, declare_sequenced_publisher
-from cohesive.twin.clock_offset import OffsetEstimate, offset_bound
 
 Array = npt.NDArray[np.float64]
 LIVELINESS_QUEUE = 100_000
 """Above any fleet size: liveliness history beyond 256 tokens deadlocks a smaller channel."""
+BOUND_PERIODS = 3
+"""The bound of a robot's clock map in update periods δt (``offset_bound``)."""
+
+
+def offset_bound(dt: float) -> float:
+    """The largest step down [s] a robot's clock map takes from one state, for update period
+    δt [s]: 3 δt. A soft robot waits at most δt/2 for its force and stops after two missed
+    readings, so a network whose deliveries vary by more than about δt stops the trial's robots
+    anyway; a sample faster than the whole window's by 3 δt is not delivery jitter but a send
+    time in the future (forged, or a robot clock that jumped)."""
+    return BOUND_PERIODS * dt
 
 
 @dataclass(frozen=True)
@@ -63,8 +74,8 @@ class TwinNode:
         lockstep: bool,
         dt: float,
     ) -> None:
-        """``dt``: the update period δt [s], which sets the bound of the clock offsets'
-        estimates (``cohesive.twin.clock_offset``)."""
+        """``dt``: the update period δt [s], which sets the bound of the robots' clock maps
+        (``offset_bound``)."""
         self._session = session
         self._clock = clock
         self._offset_bound = offset_bound(dt)
@@ -77,8 +88,8 @@ class TwinNode:
         self.previous: dict[str, Received] = {}
         """Real time: each robot's state before its latest, for an instant before that one's
         command went out."""
-        self._offsets: dict[str, OffsetEstimate] = {}
-        """Real time: each robot's clock offset."""
+        self._clock_maps: dict[str, ClockMap] = {}
+        """Real time: each robot's clock mapped onto the twin's."""
         self.step_states: queue.SimpleQueue[dict[str, RobotState]] = queue.SimpleQueue()
         """Lockstep: each awaited step's states (robot id → state), once all have arrived; real
         time reads only ``latest`` and ``previous``."""
@@ -145,10 +156,10 @@ class TwinNode:
             else:
                 # Mapped with the clock offset plus the fastest delivery, a late delivery does
                 # not shift the robot's motion in the twin's model.
-                estimate = self._offsets.get(state.robot)
-                if estimate is None:
-                    estimate = self._offsets[state.robot] = OffsetEstimate(self._offset_bound)
-                offset = estimate.update(now, state.command_time)
+                clock_map = self._clock_maps.get(state.robot)
+                if clock_map is None:
+                    clock_map = self._clock_maps[state.robot] = ClockMap(self._offset_bound)
+                offset = clock_map.update(now, state.command_time)
                 if offset is None:
                     self.dropped["state_clock"] += 1
                     return
