@@ -36,12 +36,13 @@ OUTLIER, OUTLIERS = 0.07, 0.02
 """... but for an outlier of up to 70 ms, one delivery in 50."""
 JUMP = 1.0
 """How far the remote clock jumps [s]."""
-EARLY, LATE = 0.0003, 0.0005
+EARLY, LATE = 0.0003, 0.0004
 """The stated bound: a mapped send time is at most EARLY before, and LATE after, the truth plus
 FASTEST [s] (the fitted drift's error carried over the window, and the window's fastest
 delivery above FASTEST) ..."""
-SETTLE = 2 * BUCKET
-"""... from SETTLE seconds after the start and after each jump. Between the jump's
+SETTLE = 3 * BUCKET
+"""... from SETTLE seconds after the start and after each jump (the drift is fitted again once
+two buckets have closed, and a bucket may close late by a delivery). Between the jump's
 CONFIRMATIONS-th state and SETTLE, the new level is the fastest of the few deliveries since, so
 it is late by at most JITTER."""
 START = 5000.0
@@ -115,7 +116,8 @@ def test_an_hour_of_100_ppm_drift_and_1_s_jumps_either_way_stay_within_the_bound
     assert clock_map.jumps == 2
     assert len(settled) > 0.99 * 3600.0 / DT
     worst = min(settled) - FASTEST, max(settled) - FASTEST
-    assert -EARLY <= worst[0] and worst[1] <= LATE, worst
+    assert worst[0] >= -EARLY, worst
+    assert worst[1] <= LATE, worst
     assert all(-EARLY <= e - FASTEST <= JITTER for e in confirmed), (min(confirmed), max(confirmed))
 
 
@@ -163,7 +165,8 @@ def _position_errors(session: zenoh.Session, drift: float, seconds: float) -> li
             origin = (SPEED * m.local, 0.0, 0.0)
             state = RobotState(robot=ROBOT, step=k, time=m.remote, position=origin,
                                origin=origin, force=(0.0, 0.0, 0.0), velocity=(SPEED, 0.0, 0.0),
-                               command_time=m.remote, hold_after=DT, law="dsr", running=True)  # fmt: skip
+                               command_time=m.remote, hold_after=DT, law="dsr",
+                               running=True)  # fmt: skip
             clock.set(m.receipt)
             node._on_state(_Sample(key, zenoh.ZBytes(encode(state))))  # type: ignore[arg-type]
             if m.receipt < m.local + DT and _settled(messages, jumps, k, 0.0):

@@ -1,11 +1,13 @@
-"""The twin's estimate of a robot's clock offset, against the true offset and deliveries of
-simulated states: it is the true offset plus the fastest delivery of the last window, a state
-sent "in the future" is refused and leaves it as it was (two in a row too), one that came first
-is forgotten within the window, and a start whose deliveries were late costs two states."""
+"""The twin's map of a robot's clock (``ClockMap`` with the twin's bound), against the true
+offset and deliveries of simulated states: it is the true offset plus the fastest delivery, a
+state sent "in the future" is refused and leaves it as it was (two in a row too), one that came
+first is forgotten once the states after it confirm each other, and a start whose deliveries
+were late costs two states."""
 
 from __future__ import annotations
 
-from cohesive.twin.clock_offset import OFFSET_WINDOW, OffsetEstimate, offset_bound
+from cohesive.protocols.clock_map import CONFIRMATIONS, ClockMap
+from cohesive.twin.node import offset_bound
 
 DT = 0.03
 """The update period [s]; robots send a state every period."""
@@ -20,7 +22,7 @@ def _delivery(k: int) -> float:
     return FASTEST + 0.0005 * (k % 5) + (0.07 if k % 17 == 3 else 0.0)
 
 
-def _feed(estimate: OffsetEstimate, sends: range, forged: dict[int, float]) -> list[float | None]:
+def _feed(estimate: ClockMap, sends: range, forged: dict[int, float]) -> list[float | None]:
     """Feed states sent at k·δt on the robot's clock; ``forged`` replaces some send times."""
     out = []
     for k in sends:
@@ -31,36 +33,35 @@ def _feed(estimate: OffsetEstimate, sends: range, forged: dict[int, float]) -> l
 
 
 def test_honest_states_give_the_offset_plus_the_fastest_delivery() -> None:
-    estimates = _feed(OffsetEstimate(offset_bound(DT)), range(200), {})
+    estimates = _feed(ClockMap(offset_bound(DT)), range(2000), {})
     assert None not in estimates
-    window = round(OFFSET_WINDOW / DT)  # states a window holds
-    for e in estimates[window:]:
+    for e in estimates:  # the first state came as fast as any
         assert e is not None
         assert abs(e - (OFFSET + FASTEST)) < 1e-9
 
 
 def test_a_state_sent_in_the_future_is_refused_and_moves_nothing() -> None:
     bound = offset_bound(DT)
-    honest = _feed(OffsetEstimate(bound), range(200), {})
-    forged = _feed(OffsetEstimate(bound), range(200), {100: 100 * DT + 10.0})  # 10 s ahead
+    honest = _feed(ClockMap(bound), range(200), {})
+    forged = _feed(ClockMap(bound), range(200), {100: 100 * DT + 10.0})  # 10 s ahead
     assert forged[100] is None
     assert forged[:100] == honest[:100]
     assert forged[101:] == honest[101:]
 
 
-def test_a_future_state_that_comes_first_is_forgotten_within_the_window() -> None:
-    window = round(OFFSET_WINDOW / DT)
-    estimates = _feed(OffsetEstimate(offset_bound(DT)), range(200), {0: 10.0})
-    assert estimates[0] is not None  # nothing to refuse it by
-    assert estimates[0] < OFFSET - 9.0
-    for e in estimates[window + 1 :]:
+def test_a_future_state_that_comes_first_is_forgotten_once_the_next_confirm_each_other() -> None:
+    estimates = _feed(ClockMap(offset_bound(DT)), range(200), {0: 10.0})
+    assert all(e is not None and e < OFFSET - 9.0 for e in estimates[:CONFIRMATIONS])
+    # Then the map starts from the confirming states: as late as their slowest delivery (2 ms),
+    # until the next fastest one (every fifth).
+    for k, e in enumerate(estimates[CONFIRMATIONS:], CONFIRMATIONS):
         assert e is not None
-        assert abs(e - (OFFSET + FASTEST)) < 1e-9
+        assert abs(e - (OFFSET + FASTEST)) < (1e-9 if k >= 5 else 0.0025)
 
 
 def test_first_deliveries_slower_than_the_bound_refuse_two_others_then_give_way() -> None:
     bound = offset_bound(DT)
-    estimate = OffsetEstimate(bound)
+    estimate = ClockMap(bound)
     for k in range(3):  # a stall at the start: three states delivered 2 bounds late
         assert estimate.update(k * DT + OFFSET + 2 * bound, k * DT) is not None
     results = [estimate.update(k * DT + OFFSET + FASTEST, k * DT) for k in range(3, 200)]
@@ -71,6 +72,6 @@ def test_first_deliveries_slower_than_the_bound_refuse_two_others_then_give_way(
 def test_future_states_in_a_row_are_refused_until_they_confirm_each_other() -> None:
     ahead = 10.0
     forged = {k: k * DT + ahead for k in (100, 101)}  # two: both refused
-    estimates = _feed(OffsetEstimate(offset_bound(DT)), range(200), forged)
+    estimates = _feed(ClockMap(offset_bound(DT)), range(200), forged)
     assert estimates[100:102] == [None, None]
     assert all(e is not None and abs(e - (OFFSET + FASTEST)) < 1e-9 for e in estimates[102:])

@@ -1,13 +1,18 @@
 """The serial driver's map from the MCU's µs clock to the host clock, against the true times of
 simulated reports: it counts the 2³² µs wrap (about every 71.6 minutes), and it counts a restart
 of the MCU (the driver's restart fault), even one past half the wrap, and starts afresh; its
-estimate is never later than the fastest delivery seen since the start or
-the restart (plus the drift it allows), and never earlier than the truth."""
+estimate is never later than the fastest delivery seen since the start or the restart (plus
+the most a fitted drift carries it), and never earlier than the truth; and it follows an MCU
+crystal 100 ppm off the host's through a restart, within a stated bound."""
 
 from __future__ import annotations
 
+import random
+
+import pytest
+
 from cohesive.agent.serial_driver import _SampleClock
-from cohesive.protocols.clock_map import MAX_DRIFT
+from cohesive.protocols.clock_map import BUCKET, MAX_DRIFT
 
 PERIOD = 0.005
 """Seconds between reports."""
@@ -15,6 +20,9 @@ FASTEST = 0.0002
 """The fastest delivery [s]: the part of the latency no clock map can see."""
 WRAP = 2**32
 """The MCU counter's modulus [µs]."""
+EARLY, LATE = 0.0001, 0.0001
+"""With drift, a report's time is at most EARLY before and LATE after the truth plus FASTEST
+[s], from three buckets after the start or a restart on."""
 
 
 def _errors(clock: _SampleClock, mcu_times: list[float], host_offsets: list[float],
@@ -66,3 +74,22 @@ def test_a_restart_after_more_than_half_the_wrap_is_not_taken_for_a_wrap() -> No
     errors = _errors(clock, before + after, offsets, latencies)
     assert clock.restarts == 1
     assert _within_bounds(errors[100:], seconds=0.5), min(errors[100:])
+
+
+@pytest.mark.parametrize("drift", [100e-6, -100e-6])
+def test_a_crystal_100_ppm_off_is_followed_through_a_restart(drift: float) -> None:
+    rng = random.Random(5)
+    count = round(600.0 / PERIOD)  # ten minutes, restarted at five
+    host = [7000.0 + k * PERIOD for k in range(count)]
+    power_up = [host[0] - 60.0] * (count // 2) + [host[count // 2] - 0.001] * (count - count // 2)
+    mcu_times = [(h - up) * (1 + drift) for h, up in zip(host, power_up, strict=True)]
+    latencies = [FASTEST + 0.001 * rng.random() for _ in host]
+    clock = _SampleClock()
+    errors = _errors(clock, mcu_times, [h - m for h, m in zip(host, mcu_times, strict=True)],
+                     latencies)  # fmt: skip
+    assert clock.restarts == 1
+    settle = round(3 * BUCKET / PERIOD)  # the drift is fitted once two buckets have closed
+    settled = errors[settle : count // 2] + errors[count // 2 + settle :]
+    worst = min(settled) - FASTEST, max(settled) - FASTEST
+    assert worst[0] >= -EARLY, worst
+    assert worst[1] <= LATE, worst

@@ -24,15 +24,16 @@ over the window's buckets (16).
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections import deque
 
-WINDOW = 8.0
+WINDOW = 16.0
 """Seconds of receipts the map covers [s]: long enough that the fastest deliveries of 16 buckets
 pin the drift, short beside a crystal's drift changing with temperature (minutes)."""
-BUCKET = 0.5
-"""Seconds of receipts [s] that keep one sample, their lowest: 17 states at the paper's δt of
-30 ms, 100 reports at 5 ms, so each bucket holds a fast delivery."""
+BUCKET = 1.0
+"""Seconds of receipts [s] that keep one sample, their lowest: 33 states at the paper's δt of
+30 ms, 200 reports at 5 ms, so each bucket holds a fast delivery."""
 MAX_DRIFT = 500e-6
 """The largest drift [s/s] the map fits: quartz crystals are specified to ±10–100 ppm over
 temperature and ageing, so two clocks differ by at most ~200 ppm, and Linux's NTP discipline
@@ -152,6 +153,6 @@ def _fit(points: deque[tuple[float, float]], drift: float) -> float:
                 break
             hull.pop()
         hull.append((r, v))
-    edges = zip(hull, hull[1:], strict=False)  # the last one ends past the mean
+    edges = itertools.pairwise(hull)  # the last one ends past the mean
     (r0, v0), (r1, v1) = next(edge for edge in edges if edge[1][0] >= mean)
     return max(-MAX_DRIFT, min(MAX_DRIFT, (v1 - v0) / (r1 - r0)))

@@ -23,6 +23,7 @@ import numpy.typing as npt
 import zenoh
 
 from cohesive.protocols import keys
+from cohesive.protocols.clock_map import ClockMap
 from cohesive.protocols.messages import (
     Message,
     MessageError,
@@ -33,7 +34,6 @@ from cohesive.protocols.messages import (
     decode,
     encode,
 )
-from cohesive.protocols.clock_map import ClockMap
 from cohesive.protocols.sequence import SNAPSHOT_CACHE_SAMPLES, declare_sequenced_publisher
 
 Array = npt.NDArray[np.float64]
