@@ -3,7 +3,8 @@ simulated reports: it counts the 2³² µs wrap (about every 71.6 minutes), and 
 of the MCU (the driver's restart fault), even one past half the wrap, and starts afresh; its
 estimate is never later than the fastest delivery seen since the start or the restart (plus
 the most a fitted drift carries it), and never earlier than the truth; and it follows an MCU
-crystal 100 ppm off the host's through a restart, within a stated bound."""
+crystal 100 ppm off the host's through a restart, within a stated bound; a host that stalls
+longer than the restart slack is no restart."""
 
 from __future__ import annotations
 
@@ -93,3 +94,15 @@ def test_a_crystal_100_ppm_off_is_followed_through_a_restart(drift: float) -> No
     worst = min(settled) - FASTEST, max(settled) - FASTEST
     assert worst[0] >= -EARLY, worst
     assert worst[1] <= LATE, worst
+
+
+def test_a_host_stall_longer_than_the_restart_slack_is_no_restart() -> None:
+    mcu_times = [100.0 + k * PERIOD for k in range(2000)]
+    latencies = [FASTEST + 0.0003 * (k % 3) for k in range(2000)]
+    stalled = range(1000, 1160)  # 0.8 s of reports, read at once when the host wakes up
+    for k in stalled:
+        latencies[k] = (stalled[-1] - k) * PERIOD + FASTEST
+    clock = _SampleClock()
+    errors = _errors(clock, mcu_times, [1234.5] * 2000, latencies)
+    assert clock.restarts == 0
+    assert _within_bounds(errors[:1000] + errors[stalled[-1] :], seconds=0.5)

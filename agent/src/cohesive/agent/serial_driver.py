@@ -109,7 +109,10 @@ class _SampleClock:
     bound ``RESTART_SLACK``, which follows the crystals' drift. A new one is made at each
     handshake. A report the map would place more than ``RESTART_SLACK`` after its own receipt
     cannot come from the same clock: the MCU restarted (its clock went back, or it jumped). The
-    map then starts afresh and ``restarts`` counts it. One thread (the driver's lock)."""
+    map then starts afresh and ``restarts`` counts it. Reports more than ``RESTART_SLACK`` late
+    three in a row (a host that stalled that long, then read them at once) are no restart: they
+    lift the map's level, and the burst's later reports bring it back down. One thread (the
+    driver's lock)."""
 
     def __init__(self) -> None:
         self._last_raw: int | None = None

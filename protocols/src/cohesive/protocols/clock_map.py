@@ -47,7 +47,8 @@ forged send time is always refused; a real jump costs two samples."""
 
 class ClockMap:
     """The offset [s] of a remote clock from the local one (local − remote + the fastest
-    delivery), following a linear drift and recovering from jumps."""
+    delivery), following a linear drift and recovering from jumps. Pure; one thread (the
+    caller locks)."""
 
     def __init__(self, bound: float, window: float = WINDOW, bucket: float = BUCKET) -> None:
         """``bound``: the largest step [s] one sample may take the estimate down (and the most a
@@ -77,7 +78,8 @@ class ClockMap:
         for a sample more than ``bound`` below the estimate that no jump confirms."""
         value = receipt - sent
         self._roll(receipt)
-        if self._open is None and not self._closed:
+        if self._open is None and not self._closed:  # the first, or after a window's silence
+            self._pending.clear()
             self._add(receipt, value)
             return self._estimate(receipt)
         estimate = self._estimate(receipt)
