@@ -6,6 +6,8 @@ were late costs two states."""
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 from cohesive.protocols.clock_map import CONFIRMATIONS, ClockMap
 from cohesive.twin.node import offset_bound
 
@@ -22,7 +24,7 @@ def _delivery(k: int) -> float:
     return FASTEST + 0.0005 * (k % 5) + (0.07 if k % 17 == 3 else 0.0)
 
 
-def _feed(estimate: ClockMap, sends: range, forged: dict[int, float]) -> list[float | None]:
+def _feed(estimate: ClockMap, sends: Iterable[int], forged: dict[int, float]) -> list[float | None]:
     """Feed states sent at k·δt on the robot's clock; ``forged`` replaces some send times."""
     out = []
     for k in sends:
@@ -75,3 +77,12 @@ def test_future_states_in_a_row_are_refused_until_they_confirm_each_other() -> N
     estimates = _feed(ClockMap(offset_bound(DT)), range(200), forged)
     assert estimates[100:102] == [None, None]
     assert all(e is not None and abs(e - (OFFSET + FASTEST)) < 1e-9 for e in estimates[102:])
+
+
+def test_a_future_state_after_a_silence_longer_than_the_window_is_refused() -> None:
+    estimate = ClockMap(offset_bound(DT))
+    sends = [*range(100), *range(1000, 1100)]  # 27 s of silence: the map starts afresh
+    forged = {k: k * DT + 10.0 for k in (98, 99, 1001)}  # two before the silence, one after
+    estimates = dict(zip(sends, _feed(estimate, sends, forged), strict=True))
+    assert [estimates[k] for k in (98, 99, 1001)] == [None, None, None]
+    assert estimate.jumps == 0
