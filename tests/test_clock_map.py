@@ -1,10 +1,11 @@
 """The clock map against the true times of a simulated remote clock: one drifting by ±100 ppm
 for an hour of states every δt, delivered with honest jitter and 70 ms outliers (in order, as
-over one TCP link), that jumps 1 s forward and later 1 s back. From the ``CONFIRMATIONS``-th state of each jump on,
-the mapped send times are never later than the truth by more than a delivery's jitter, and from
-``SETTLE`` on they stay within a stated bound (EARLY, LATE) of it, however long the run; the
-twin's own path (``TwinNode`` → ``Received`` → ``Twin.positions_at``) places a neighbour moving
-at 0.1 m/s within 1 mm of where it is. Exact with no drift and constant delivery."""
+over one TCP link), that jumps 1 s forward and later 1 s back. From the ``CONFIRMATIONS``-th
+state of each jump on, the mapped send times are never later than the truth by more than a
+delivery's jitter, and from ``SETTLE`` on they stay within a stated bound (EARLY, LATE) of it,
+however long the run; the twin's own path (``TwinNode`` → ``Received`` →
+``Twin.positions_at``) places a neighbour moving at 0.1 m/s within 1 mm of where it is. Exact
+with no drift and constant delivery."""
 
 from __future__ import annotations
 
