@@ -1,11 +1,11 @@
 """The clock map against the true times of a simulated remote clock: one drifting by ±100 ppm
 for an hour of states every δt, delivered with honest jitter and 70 ms outliers (in order, as
 over one TCP link), that jumps 1 s forward and later 1 s back. From the ``CONFIRMATIONS``-th
-state of each jump on, the mapped send times are never later than the truth by more than a
-delivery's jitter, and from ``SETTLE`` on they stay within a stated bound (EARLY, LATE) of it,
-however long the run; the twin's own path (``TwinNode`` → ``Received`` →
-``Twin.positions_at``) places a neighbour moving at 0.1 m/s within 1 mm of where it is. Exact
-with no drift and constant delivery."""
+state of each jump on (of the jump back: once its states span ``BACK_SPAN``), the mapped send
+times are never later than the truth by more than a delivery's jitter, and from ``SETTLE`` on
+they stay within a stated bound (EARLY, LATE) of it, however long the run; the twin's own path
+(``TwinNode`` → ``Received`` → ``Twin.positions_at``) places a neighbour moving at 0.1 m/s
+within 1 mm of where it is. Exact with no drift and constant delivery."""
 
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ import zenoh
 
 from cohesive.agent.clock import FakeClock
 from cohesive.protocols import keys
-from cohesive.protocols.clock_map import BUCKET, CONFIRMATIONS, ClockMap
+from cohesive.protocols.clock_map import BACK_SPAN, BUCKET, CONFIRMATIONS, ClockMap
 from cohesive.protocols.messages import RobotState, encode
 from cohesive.protocols.scenario import load_scenario
 from cohesive.protocols.session import NetworkOptions, open_session
@@ -87,9 +87,13 @@ def _messages(seconds: float, drift: float, seed: int) -> tuple[list[Sent], list
 
 def _settled(messages: list[Sent], jumps: list[int], k: int, seconds: float) -> bool:
     """Whether message k came ``seconds`` after the latest of the start and the jumps, and
-    not among the CONFIRMATIONS first messages since."""
+    not among the CONFIRMATIONS first messages since, nor for the jump back (the last) within
+    BACK_SPAN and a delivery of it."""
     since = max(j for j in jumps if j <= k)
-    return k - since >= CONFIRMATIONS and messages[k].local - messages[since].local >= seconds
+    after = messages[k].local - messages[since].local
+    if since == jumps[-1] and after < BACK_SPAN + OUTLIER + JITTER:
+        return False
+    return k - since >= CONFIRMATIONS and after >= seconds
 
 
 def _mapping_errors(drift: float, seconds: float) -> tuple[list[float], list[float], ClockMap]:

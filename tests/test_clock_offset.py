@@ -1,14 +1,15 @@
 """The twin's map of a robot's clock (``ClockMap`` with the twin's bound), against the true
 offset and deliveries of simulated states: it is the true offset plus the fastest delivery, a
 state sent "in the future" is refused and leaves it as it was (two in a row too), one that came
-first is forgotten once the states after it confirm each other, and a start whose deliveries
-were late costs two states."""
+first is forgotten once the states after it confirm each other for ``BACK_SPAN``, and a start
+whose deliveries were late costs two states."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 
-from cohesive.protocols.clock_map import CONFIRMATIONS, ClockMap
+from cohesive.protocols.clock_map import BACK_SPAN, ClockMap
 from cohesive.twin.node import offset_bound
 
 DT = 0.03
@@ -53,12 +54,14 @@ def test_a_state_sent_in_the_future_is_refused_and_moves_nothing() -> None:
 
 def test_a_future_state_that_comes_first_is_forgotten_once_the_next_confirm_each_other() -> None:
     estimates = _feed(ClockMap(offset_bound(DT)), range(200), {0: 10.0})
-    assert all(e is not None and e < OFFSET - 9.0 for e in estimates[:CONFIRMATIONS])
-    # Then the map starts from the confirming states: as late as their slowest delivery (2 ms),
-    # until the next fastest one (every fifth).
-    for k, e in enumerate(estimates[CONFIRMATIONS:], CONFIRMATIONS):
+    # The states after it are late by 10 s against it: a clock that went back, once they have
+    # come for BACK_SPAN.
+    confirmed = math.ceil(BACK_SPAN / DT) + 1
+    assert all(e is not None and e < OFFSET - 9.0 for e in estimates[:confirmed])
+    # Then the map starts from the confirming states: the fastest of them (every fifth state).
+    for e in estimates[confirmed:]:
         assert e is not None
-        assert abs(e - (OFFSET + FASTEST)) < (1e-9 if k >= 5 else 0.0025)
+        assert abs(e - (OFFSET + FASTEST)) < 1e-9
 
 
 def test_first_deliveries_slower_than_the_bound_refuse_two_others_then_give_way() -> None:
@@ -86,3 +89,19 @@ def test_a_future_state_after_a_silence_longer_than_the_window_is_refused() -> N
     estimates = dict(zip(sends, _feed(estimate, sends, forged), strict=True))
     assert [estimates[k] for k in (98, 99, 1001)] == [None, None, None]
     assert estimate.jumps == 0
+
+
+def test_a_stall_whose_backlog_comes_in_one_burst_is_no_jump_back() -> None:
+    """The twin stalls for 0.6 s: the states sent meanwhile arrive together when it resumes,
+    up to 0.6 s late. Then deliveries are on time again: nothing is refused, nothing jumps."""
+    estimate = ClockMap(offset_bound(DT))
+    stall = range(100, 120)
+    resumed = 120 * DT + OFFSET + FASTEST
+    results = []
+    for k in range(300):
+        sent = k * DT
+        receipt = resumed if k in stall else sent + OFFSET + _delivery(k)
+        results.append(estimate.update(receipt, sent))
+    assert None not in results
+    assert estimate.jumps == 0
+    assert all(abs(e - (OFFSET + FASTEST)) < 1e-9 for e in results if e is not None)

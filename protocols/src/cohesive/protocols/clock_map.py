@@ -10,13 +10,13 @@ of one-way skew estimation, as in Moon, Skelly and Towsley, 1999), clamped to ±
 The estimate at t is the window's lowest sample carried forward to t by the drift: a linear
 drift costs nothing however long the run, and no sample older than the window counts.
 
-Jumps. A sample more than ``bound`` below the estimate claims a delivery faster than every
-one of the window's by that much: a send time in the future (forged) or a remote clock that
-jumped forward. It is refused unless ``CONFIRMATIONS`` come in a row; then the remote clock did
-jump, and the map starts afresh from them. A sample more than ``bound`` above is a late delivery
-and leaves the estimate, unless ``CONFIRMATIONS`` come in a row: the remote clock jumped back
-(or restarted), and the map starts afresh from them. ``jumps`` counts both; the drift is kept
-(the same crystal).
+Jumps. A sample more than ``bound`` below the estimate claims a delivery faster than every one
+of the window's by that much: a send time in the future (forged) or a remote clock that jumped
+forward. It is refused unless ``CONFIRMATIONS`` come in a row; then the remote clock did jump,
+and the map starts afresh from them. A sample more than ``bound`` above is a late delivery and
+leaves the estimate, unless ``CONFIRMATIONS`` come in a row over ``BACK_SPAN``: the remote clock
+jumped back (or restarted), and the map starts afresh from them. ``jumps`` counts both; the
+drift is kept (the same crystal).
 
 Pure; one thread (the caller locks). Each sample costs constant time, each ``BUCKET`` one pass
 over the window's buckets (16).
@@ -43,6 +43,10 @@ it; a clock beyond it (a ceramic resonator, ±0.5 %) is mapped late by up to its
 CONFIRMATIONS = 3
 """Samples in a row beyond the bound, on the same side, that show the remote clock jumped: one
 forged send time is always refused; a real jump costs two samples."""
+BACK_SPAN = 1.0
+"""Seconds of receipts [s] that samples in a row above the bound must also span to show the
+remote clock jumped back: a stall's backlog arrives in one burst and deliveries are on time
+again after it, while a clock that went back is late in every sample for as long as one looks."""
 
 
 class ClockMap:
@@ -92,7 +96,8 @@ class ClockMap:
             self._pending.clear()
             self._side = side
         self._pending.append((receipt, value))
-        if len(self._pending) >= CONFIRMATIONS:
+        spanned = side < 0 or receipt - self._pending[0][0] >= BACK_SPAN
+        if len(self._pending) >= CONFIRMATIONS and spanned:
             self._start(self._pending)
             return self._estimate(receipt)
         if side < 0:
