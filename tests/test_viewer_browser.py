@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import io
 import json
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -26,31 +25,10 @@ from cohesive.viewer.frame import Options, compose
 from cohesive.viewer.playback import Playback
 from cohesive.viewer.replay import Replay
 from tests.runtime import free_endpoint
-from tests.viewing import TIMEOUT, record_lockstep, viewer
+from tests.viewing import CHROMIUM_ARGS, TIMEOUT, WAIT_MS, chromium, record_lockstep, viewer
 
 PAPER = "scenarios/paper.toml"
 ARTIFACTS = Path(__file__).resolve().parent / "artifacts"
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
-WAIT_MS = 60_000
-"""Longest wait for the page to show something [ms] (software WebGL on 2 busy cores)."""
-
-
-def chromium() -> str:
-    """Debian's Chromium; fails the test (never skips) when it is not installed."""
-    path = shutil.which("chromium")
-    if path is None:
-        pytest.fail("chromium is not installed: `apt-get install -y chromium` (.ci/run does it)")
-    return path
 
 
 def canvas_pixels(page: Page) -> np.ndarray:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import queue
+import shutil
 import subprocess
 import sys
 import threading
@@ -12,6 +13,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import pytest
 import zenoh
 
 from cohesive.protocols.scenario import load_scenario
@@ -23,6 +25,27 @@ from tests.runtime import free_endpoint
 
 TIMEOUT = 60.0
 """Seconds any one wait may take before a test fails."""
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+WAIT_MS = 60_000
+"""Longest wait for the page to show something [ms] (software WebGL on 2 busy cores)."""
+
+
+def chromium() -> str:
+    """Debian's Chromium; fails the test (never skips) when it is not installed."""
+    path = shutil.which("chromium")
+    if path is None:
+        pytest.fail("chromium is not installed: `apt-get install -y chromium` (.ci/run does it)")
+    return path
 
 
 class RecordingLauncher(Launcher):

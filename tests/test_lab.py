@@ -1,0 +1,406 @@
+"""A fleet across machines: the lab of ``tests/lab.py``, with a router host, an operator host
+(the twin, the recorder, the viewer), a laptop with a browser, and one host per robot with its
+resident agent. Every link is mTLS and every machine's monotonic clock is its own, seconds to
+hours apart. The robots' microcontrollers are the emulator's, in a rig of its own with no
+network: their serial ports are ptys, the robots' cables, which no network cut touches. The
+spring between the robots is the emulator's physics, not a network: that is the paper's point.
+
+- The paper's trial across the lab: lockstep equals ``cohesive sim``; real time is within 5 %.
+- A degraded link (5 ms each way, 1 % of frames lost) to one soft robot: the trial completes.
+- Every robot host's cable pulled mid-trial: hardware robots without coupling finish the
+  transport on their own, as their own logs show; ``up`` says it lost them (exit 3), and they
+  come back in ``cohesive fleet`` when the cables are back. With soft and coupled robots, those
+  stop within 2 δt with a fault, and ``up`` names them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from playwright.sync_api import expect, sync_playwright
+
+from cohesive.viewer.robot_log_report import aligned_trial
+from tests.conftest import PAPER
+from tests.lab import CLI, Lab, LinkFaults
+from tests.runtime import RT_FLAGS, unstalled
+from tests.viewing import CHROMIUM_ARGS, WAIT_MS, chromium
+
+CARRY = Path(__file__).parent / "scenarios" / "carry10.toml"
+ROUTER = "tls/10.77.0.1:7447"
+OFFSETS = {"r1": 3, "r2": 600, "r3": 3600, "r4": 5 * 3600}
+"""Each robot host's monotonic clock ahead of the test's [s]: seconds to hours."""
+IDLE = "idle, waiting for a trial"
+DT = 0.03
+REALTIME_TOLERANCE = 0.05
+"""Real time across the lab: D̄ within this fraction of the simulator's."""
+LOSS_TOLERANCE = 0.10
+"""A trial whose network went mid-way: D̄ from the robots' logs within this fraction of the
+undisturbed trial's."""
+GOAL_TOLERANCE = 0.02
+"""Each robot ends within this fraction of the step of its goal."""
+CARRY_STEP = 0.1
+"""How far carry10.toml carries the object along y [m]."""
+COURSE_TOLERANCE = 0.002
+"""After the cut, every robot's course within this of the undisturbed trial's [m]."""
+DEGRADED = LinkFaults(delay=0.005, loss=0.01)
+CUT_AT = 5.0
+"""Seconds after the robots start running that the cables are pulled (the opening goal follows
+the start by a 1 s warm-up)."""
+
+pytestmark = pytest.mark.slow
+
+
+@dataclass
+class Fleet:
+    """The lab with its router, and the commands a test runs on it."""
+
+    lab: Lab
+    keys: Path
+    folder: Path
+
+    def secure(self) -> list[str]:
+        return ["--secure", str(self.keys), "--connect", ROUTER]
+
+    def residents(self, drivers: dict[str, str], tag: str) -> Path:
+        """Start a resident agent on each robot's host (driver "sim" or "serial": the rig's
+        port under ports-TAG); returns the folder of their black-box logs."""
+        logs = self.folder / f"logs-{tag}"
+        for rid, driver in drivers.items():
+            config = self.folder / f"{rid}-{tag}.toml"
+            port = f'port = "{self.folder / f"ports-{tag}" / rid}"\n' if driver == "serial" else ""
+            config.write_text(
+                f'id = "{rid}"\ndriver = "{driver}"\n{port}log_dir = "{logs / rid}"\n',
+                encoding="utf-8",
+            )
+            self.lab.start(rid, rid, ["agent", "--config", str(config), *self.secure(), *RT_FLAGS])
+        for rid in drivers:
+            self.lab.wait_for(rid, IDLE)
+        return logs
+
+    def end(self, *names: str) -> None:
+        for name in names:
+            assert self.lab.stop(name) == 0, self.lab.log(name)
+
+    def emulate(self, robots: str, tag: str) -> None:
+        argv = [
+            "emulate",
+            str(CARRY),
+            "--robots",
+            robots,
+            "--links",
+            str(self.folder / f"ports-{tag}"),
+        ]
+        self.lab.start("rig", f"emulator-{tag}", [*argv, *RT_FLAGS])
+        self.lab.wait_for(f"emulator-{tag}", "ready")
+
+    def up(self, *argv: str | Path) -> list[str]:
+        return ["up", *map(str, argv), "--resident", "all", "--json", *self.secure(), *RT_FLAGS]
+
+    def run(self, *argv: str | Path, timeout: float = 180.0) -> subprocess.CompletedProcess[str]:
+        return self.lab.run("op", [*map(str, argv)], timeout)
+
+    def fleet(self) -> dict[str, str]:
+        """Robot → state, as ``cohesive fleet`` on the operator's host lists them."""
+        listed = self.run("fleet", "--json", *self.secure(), timeout=60)
+        return {robot["id"]: robot["state"] for robot in json.loads(listed.stdout)["robots"]}
+
+
+def sim(scenario: Path, *argv: str) -> dict[str, Any]:
+    done = subprocess.run(
+        [*CLI, "sim", str(scenario), "--json", *argv], capture_output=True, text=True, check=True
+    )
+    result: dict[str, Any] = json.loads(done.stdout)
+    return result
+
+
+@pytest.fixture(scope="module")
+def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fleet]:
+    if os.geteuid() != 0:
+        pytest.fail(
+            "the lab's network and time namespaces need root: run the suite as root, as CI does"
+        )
+    folder = tmp_path_factory.mktemp("lab")
+    keys = folder / "keys"
+    subprocess.run(
+        [*CLI, "keys", "init", str(keys), "--scenario", str(PAPER), "--host", "10.77.0.1"],
+        check=True, capture_output=True,
+    )  # fmt: skip
+    with Lab(folder) as lab:
+        lab.add("router", 1, clock_offset=7)
+        lab.add("op", 2, clock_offset=0)
+        lab.add("laptop", 3, clock_offset=40)
+        lab.add("rig", None, clock_offset=0)
+        for k, (rid, offset) in enumerate(OFFSETS.items()):
+            lab.add(rid, 11 + k, offset, relayed=rid == "r2")
+        router = ["router", "--secure", str(keys), "--listen", ROUTER, *RT_FLAGS]
+        lab.start("router", "router", router)
+        lab.wait_for("router", "listening")
+        yield Fleet(lab, keys, folder)
+
+
+def _result(done: subprocess.CompletedProcess[str]) -> dict[str, Any]:
+    assert done.returncode == 0, done.stderr
+    result: dict[str, Any] = json.loads(done.stdout)
+    return result
+
+
+def test_the_machines_have_their_own_names_and_clocks_seconds_to_hours_apart(fleet: Fleet) -> None:
+    probe = "import socket, time; print(socket.gethostname(), time.monotonic())"
+    for rid, offset in OFFSETS.items():
+        here = time.monotonic()
+        host, there = fleet.lab.execute(rid, [sys.executable, "-c", probe], 30).stdout.split()
+        assert host == rid
+        assert abs(float(there) - here - offset) < 5.0, (rid, there, here)
+
+
+def test_the_paper_across_the_lab_lockstep_equals_sim_and_real_time_is_within_5_percent(
+    fleet: Fleet,
+) -> None:
+    """Lockstep is watched live from the laptop's browser: the viewer runs on the operator's
+    host, as the observer (real time is not: software WebGL would take both cores)."""
+    fleet.residents(dict.fromkeys(OFFSETS, "sim"), "soft")
+    listed = json.loads(fleet.run("fleet", "--json", *fleet.secure()).stdout)["robots"]
+    assert {robot["id"]: robot["host"] for robot in listed} == {rid: rid for rid in OFFSETS}
+
+    viewer = ["view", "--scenario", str(PAPER), "--host", "10.77.0.2", "--port", "8080"]
+    fleet.lab.start("op", "viewer", [*viewer, *fleet.secure()])
+    fleet.lab.wait_for("viewer", "serving")
+    with sync_playwright() as playwright:
+        browser = playwright.chromium.launch(
+            executable_path=fleet.lab.wrapper("laptop", chromium()), args=CHROMIUM_ARGS
+        )
+        try:
+            page = browser.new_page(viewport={"width": 900, "height": 700})
+            page.goto("http://10.77.0.2:8080")
+            status = page.get_by_text("phase ", exact=False).first
+            expect(status).to_contain_text("4 robots", timeout=WAIT_MS)
+            lockstep = _result(fleet.run(*fleet.up(PAPER, "--clock", "lockstep")))
+            expect(status).to_contain_text("phase done · step 4000", timeout=WAIT_MS)
+        finally:
+            browser.close()
+    fleet.end("viewer")
+    reference = sim(PAPER)
+    for name in ("max_deformation_m", "max_force_n", "max_speed_m_s"):
+        assert abs(lockstep[name] - reference[name]) <= 1e-9, name
+    assert lockstep["steps"] == reference["steps"]
+
+    duration = "8"
+    simulated = sim(PAPER, "--duration", duration)["max_deformation_m"]
+    recording = fleet.folder / "paper.mcap"
+
+    def trial() -> dict[str, Any]:
+        recording.unlink(missing_ok=True)
+        argv = fleet.up(PAPER, "--clock", "realtime", "--duration", duration, "--record", recording)
+        return _result(fleet.run(*argv))
+
+    realtime = unstalled(trial, lambda result: float(result["loop_jitter_p99_ms"]))
+    ratio = realtime["max_deformation_m"] / simulated
+    print(f"real time across the lab: D̄ {realtime['max_deformation_m']:.6f} m against sim "
+          f"{simulated:.6f} m ({ratio:.3f}); sensing age p99 "
+          f"{realtime['sensing_age_p99_ms']:.1f} ms")  # fmt: skip
+    assert abs(ratio - 1.0) <= REALTIME_TOLERANCE
+    recorded = _result(subprocess.run([*CLI, "report", str(recording), "--json"],
+                                      capture_output=True, text=True))  # fmt: skip
+    assert recorded["max_deformation_m"] == pytest.approx(realtime["max_deformation_m"], rel=0.01)
+
+
+def test_a_degraded_link_to_one_soft_robot_still_completes_the_trial(fleet: Fleet) -> None:
+    """5 ms each way and 1 % of frames lost on r2's link. A lost frame stalls TCP until it is
+    sent again, and a reading that misses its δt/2 is bridged by the last one: at worst one
+    step old. So the trial runs gains that ``cohesive design`` makes for force readings one step
+    old (delay margin ≥ 1 step), and D̄ may reach the price design puts on that delay."""
+    design = ["design", PAPER, "--settling-time", "10.25", "--sensing-delay", "1", "--json"]
+    designed = json.loads(fleet.run(*design).stdout)
+    assert designed["delay_margin_steps"] >= 1
+    text = PAPER.read_text(encoding="utf-8")
+    text = re.sub(r"(?m)^alpha = \S+", f"alpha = {designed['alpha']}", text)
+    text = re.sub(r"(?m)^beta = \S+", f"beta = {designed['beta']}", text)
+    scenario = fleet.folder / "paper-delay1.toml"
+    scenario.write_text(text, encoding="utf-8")
+    relay = fleet.lab.relays["r2"]
+    relay.faults = DEGRADED
+    frames, lost = relay.frames, relay.lost
+    try:
+        done = fleet.run(*fleet.up(scenario, "--clock", "realtime", "--duration", "8"))
+    finally:
+        relay.faults = LinkFaults(delay=0.0, loss=0.0)
+    result = _result(done)
+    accepted = designed["max_deformation_m"] * (1 + REALTIME_TOLERANCE)
+    print(f"degraded link (5 ms each way, 1 % lost: {relay.lost - lost} of {relay.frames - frames} "
+          f"frames): D̄ {result['max_deformation_m']:.6f} m, accepted up to {accepted:.6f} m "
+          f"(design, readings 1 step old); sensing age p99 {result['sensing_age_p99_ms']:.1f} ms; "
+          f"faults {result['faults']}")  # fmt: skip
+    assert result["steps"] == round(8 / DT)
+    assert relay.lost - lost > 0
+    assert result["max_deformation_m"] <= accepted
+    fleet.end(*OFFSETS)
+
+
+def _all_running(fleet: Fleet, robots: list[str]) -> bool:
+    """Whether the watcher's latest line has every one of ``robots`` running."""
+    for line in reversed(fleet.lab.log("watch").splitlines()):
+        if line.startswith("{"):
+            states = {robot["id"]: robot["state"] for robot in json.loads(line)["robots"]}
+            return all(states.get(rid) == "running" for rid in robots)
+    return False
+
+
+def _cut_mid_trial(fleet: Fleet, argv: list[str], name: str) -> tuple[float, int]:
+    """Run ``up ARGV`` and pull every robot host's cable CUT_AT s after the robots run; the
+    Unix time of the cut and up's exit code. The cables are back before this returns."""
+    robots = list(OFFSETS)
+    fleet.lab.start("op", "watch", ["fleet", "--watch", "--json", *fleet.secure()])
+    fleet.lab.start("op", name, argv)
+    deadline = time.monotonic() + 60
+    while not _all_running(fleet, robots):
+        assert time.monotonic() < deadline, fleet.lab.log(name)
+        time.sleep(0.05)  # the watcher redraws every second; bounded by the deadline
+    time.sleep(CUT_AT)
+    fleet.lab.cut(*robots)
+    cut = time.time()
+    try:
+        code = fleet.lab.processes[name].wait(60)
+    finally:
+        fleet.lab.restore(*robots)
+    return cut, code
+
+
+def _back_in_the_fleet(fleet: Fleet) -> None:
+    deadline = time.monotonic() + 30
+    while set(fleet.fleet()) != set(OFFSETS):
+        assert time.monotonic() < deadline, fleet.lab.log("watch")[-2000:]
+    fleet.end("watch")
+
+
+def _trials_over(fleet: Fleet) -> dict[str, int]:
+    """How many trials each robot's agent has said are over."""
+    return {rid: fleet.lab.log(rid).count(" over (") for rid in OFFSETS}
+
+
+def _over(fleet: Fleet, before: dict[str, int]) -> None:
+    """Wait until each robot's agent says one more trial is over than ``before``."""
+    deadline = time.monotonic() + 60
+    while any(count <= before[rid] for rid, count in _trials_over(fleet).items()):
+        assert time.monotonic() < deadline, {rid: fleet.lab.log(rid) for rid in OFFSETS}
+        time.sleep(0.2)  # bounded by the deadline
+
+
+def _report(logs: Path, *argv: str) -> dict[str, Any]:
+    return _result(subprocess.run([*CLI, "report", "--robot-logs", str(logs), "--json", *argv],
+                                  capture_output=True, text=True))  # fmt: skip
+
+
+def _robot_jitter(*reports: dict[str, Any]) -> float:
+    """The largest loop jitter p99 [ms] any robot's log shows in ``reports``."""
+    return max(
+        robot["loop_jitter_p99_ms"] or 0.0
+        for report in reports
+        for robot in report["robots"].values()
+    )
+
+
+def _course(logs: Path, trial: str, since: float, until: float) -> Any:
+    """Every robot's position [m] from its own log at each 0.1 s from ``since`` to ``until``
+    seconds after the trial's opening goal, shape (instants, robots, 3)."""
+    aligned, _ = aligned_trial(logs, trial)
+    opening = min(part.opening.at.log_time for part in aligned.parts) / 1e9
+    times = opening + np.arange(since, until, 0.1)
+    return aligned.positions(times), opening
+
+
+def test_hardware_robots_finish_the_transport_when_every_cable_is_pulled(fleet: Fleet) -> None:
+    """The robots' own logs: D̄ within 10 % of an undisturbed trial's, the same course after the
+    cut, and every robot at its goal at the end."""
+    fleet.emulate("all", "hw")
+    logs = fleet.residents(dict.fromkeys(OFFSETS, "serial"), "hw")
+    argv = fleet.up(CARRY, "--clock", "realtime", "--duration", "20")
+
+    def pair() -> dict[str, Any]:
+        _result(fleet.run(*argv))
+        undisturbed = _report(logs, "--duration", "20")
+        before = _trials_over(fleet)
+        cut, code = _cut_mid_trial(fleet, argv, "up-cut")
+        said = fleet.lab.log("up-cut")
+        assert code == 3, said
+        assert "lost contact with r1, r2, r3, r4: they finish the trial by themselves" in said
+        assert json.loads(said.splitlines()[-1])["lost"] == list(OFFSETS)
+        _back_in_the_fleet(fleet)
+        _over(fleet, before)
+        return {"undisturbed": undisturbed, "disturbed": _report(logs, "--duration", "20"),
+                "cut": cut}  # fmt: skip
+
+    runs = unstalled(pair, lambda runs: _robot_jitter(runs["undisturbed"], runs["disturbed"]))
+    undisturbed, disturbed = runs["undisturbed"], runs["disturbed"]
+    assert disturbed["alignment"].startswith("several machines")
+    ratio = disturbed["max_deformation_m"] / undisturbed["max_deformation_m"]
+    after, opening = _course(logs, disturbed["trial"], CUT_AT + 2.0, 20.0)
+    alone, _ = _course(logs, undisturbed["trial"], CUT_AT + 2.0, 20.0)
+    apart = float(np.abs(after - alone).max())
+    into = runs["cut"] - opening
+    print(
+        f"every cable pulled {into:.2f} s into the trial: D̄ from the robots' logs "
+        f"{disturbed['max_deformation_m']:.6f} m against {undisturbed['max_deformation_m']:.6f} m "
+        f"undisturbed ({ratio:.3f}); their courses after it {apart * 1e3:.2f} mm apart"
+    )
+    assert 3.0 <= into <= 8.0
+    assert abs(ratio - 1.0) <= LOSS_TOLERANCE
+    assert apart <= COURSE_TOLERANCE
+    goal = CARRY_STEP
+    for rid, y in zip(OFFSETS, after[-1, :, 1], strict=True):
+        assert abs(y - goal) <= GOAL_TOLERANCE * goal, (rid, y)
+    for rid, robot in disturbed["robots"].items():
+        assert robot["faults"] == [], rid
+    fleet.end(*OFFSETS, "emulator-hw")
+
+
+def test_robots_that_need_the_network_stop_within_two_periods_when_it_goes(fleet: Fleet) -> None:
+    """r1 and r2 are hardware on one physical spring; r3 and r4 are soft, so r2 needs the
+    coupling force of its spring to r3, and r3 and r4 need the twin's force. Only r1 needs no
+    network."""
+    fleet.emulate("r1,r2", "mixed")
+    logs = fleet.residents({"r1": "serial", "r2": "serial", "r3": "sim", "r4": "sim"}, "mixed")
+    argv = fleet.up(CARRY, "--clock", "realtime", "--duration", "10")
+
+    def trial() -> tuple[float, dict[str, Any]]:
+        before = _trials_over(fleet)
+        cut, code = _cut_mid_trial(fleet, argv, "up-mixed")
+        said = fleet.lab.log("up-mixed")
+        assert code == 1, said
+        assert said.splitlines()[-1] == (
+            "cohesive up: error: lost contact with r1, r2, r3, r4: r2, r3, r4 need the network "
+            "(the twin's force or coupling) and stop; r1 finishes the trial by itself"
+        )
+        _back_in_the_fleet(fleet)
+        _over(fleet, before)
+        return cut, _report(logs)
+
+    cut, _ = unstalled(trial, lambda run: _robot_jitter(run[1]))
+    aligned, _ = aligned_trial(logs)
+    for rid, part in zip(aligned.ids, aligned.parts, strict=True):
+        moving, faults = [], []
+        for stamp, state in part.run.states:
+            unix = stamp.log_time / 1e9 - stamp.agent_time / 1e9  # Unix minus the robot's clock
+            if any(state.velocity) and stamp.log_time / 1e9 > cut - 1.0:
+                moving.append(unix + state.command_time + state.hold_after)
+            if state.fault and stamp.log_time / 1e9 > cut:
+                faults.append(state.fault)
+        if rid == "r1":
+            assert max(moving) > cut + 1.0, rid
+            assert not faults, rid
+            continue
+        assert faults, rid
+        stopped = max(moving) - cut
+        print(f"{rid} stopped moving {stopped * 1e3:.0f} ms after the cut: {faults[0]}")
+        assert stopped <= 2 * DT, rid
+    fleet.end(*OFFSETS, "emulator-mixed")
