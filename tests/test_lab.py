@@ -249,7 +249,7 @@ def test_a_degraded_link_to_one_soft_robot_still_completes_the_trial(fleet: Flee
 
 def _all_running(fleet: Fleet, robots: list[str]) -> bool:
     """Whether the watcher's latest line has every one of ``robots`` running."""
-    for line in reversed(fleet.lab.log("watch").splitlines()):
+    for line in reversed(fleet.lab.log("watch").split("\n")[:-1]):  # whole lines only
         if line.startswith("{"):
             states = {robot["id"]: robot["state"] for robot in json.loads(line)["robots"]}
             return all(states.get(rid) == "running" for rid in robots)

@@ -62,6 +62,9 @@ OPENING_TIMEOUT = 90.0
 MARGIN = 5.0
 """Seconds a trial may run past its duration before the robot ends it itself; the operator's
 stop normally comes first."""
+FAULT_READS = 10
+"""Fresh readings, IDLE_PERIOD apart, a robot in a fault at an offer takes before it refuses the
+trial: a report that came late on a loaded computer clears at the next one."""
 
 
 @dataclass
@@ -247,6 +250,10 @@ class ResidentAgent:
             self._say(f"refused trial {offer.trial}: {verdict}")
             self._answer(item.query, verdict)
             return
+        for _ in range(FAULT_READS):  # a fault that clears by itself (a late report) is no fault
+            self._idle_read()
+            if not self._idle_fault or self._stop.wait(IDLE_PERIOD):
+                break
         if self._idle_fault:
             self._answer(item.query, f"the robot is in a fault: {self._idle_fault}")
             return

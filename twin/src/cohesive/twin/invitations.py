@@ -41,7 +41,7 @@ def discover(
     session: zenoh.Session, fleet: str, plan: Plan, progress: Callable[[str], None]
 ) -> Plan:
     """The plan with the resident robots' hardware filled in; InvitationError when one is
-    missing, not resident or busy."""
+    missing, not resident or in a trial."""
     progress(f"finding resident agents {', '.join(plan.resident)}")
     hardware = []
     for robot_id in plan.resident:
@@ -59,10 +59,10 @@ def discover(
                 f"robot {robot_id}: its agent on host {info.host} (pid {info.pid}) runs one "
                 "scenario, not resident (--config); it cannot be invited"
             )
-        if info.state != "idle":
-            busy = f" in trial {info.trial}" if info.trial else ""
+        if info.trial:  # a robot idle in a fault answers the offer itself, reading it afresh
             raise InvitationError(
-                f"robot {robot_id}: it is {info.state}{busy}: {info.fault or 'busy'}"
+                f"robot {robot_id}: it is {info.state} in trial {info.trial}: "
+                f"{info.fault or 'busy'}"
             )
         if info.driver == "serial":
             hardware.append(robot_id)

@@ -70,10 +70,11 @@ WARMUP = 1.0
 """Real time: seconds the robots run at rest before the goal, so start-up stalls are over."""
 VERDICT_WAIT = 1.0
 """Seconds to wait for the twin to say why a trial failed before saying it ourselves."""
-LOSS_GATHER = 1.5
+LOSS_GATHER = 2.5
 """Seconds without a further loss that the launcher waits, once it sees a robot lost, for the
-others a partition takes with it (their tokens go within about a lease, 1 s, of each other)."""
-LOSS_GATHER_MOST = 5.0
+others a partition takes with it (their tokens go within a lease, 1 s, of each other on a quiet
+router, and were seen 2 s apart on a loaded one), unless every robot is lost before."""
+LOSS_GATHER_MOST = 6.0
 """The longest the launcher gathers lost robots [s]."""
 
 
@@ -662,7 +663,7 @@ class Launcher:
             return
         now = time.monotonic()
         quiet, most = now + LOSS_GATHER, now + LOSS_GATHER_MOST
-        while (now := time.monotonic()) < min(quiet, most):
+        while (now := time.monotonic()) < min(quiet, most) and len(lost) < len(self.plan.agents):
             self.observed.changed.wait(min(quiet, most) - now)
             self.observed.changed.clear()
             if len(more := self._lost()) > len(lost):
