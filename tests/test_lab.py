@@ -379,7 +379,8 @@ def test_robots_that_need_the_network_stop_within_two_periods_when_it_goes(fleet
         assert code == 1, said
         assert said.splitlines()[-1] == (
             "cohesive up: error: lost contact with r1, r2, r3, r4: r2, r3, r4 need the network "
-            "(the twin's force or coupling) and stop; r1 finishes the trial by itself"
+            "(the twin's force, coupling or the lockstep clock) and stop; r1 finishes the trial "
+            "by itself"
         )
         _back_in_the_fleet(fleet)
         _over(fleet, before)

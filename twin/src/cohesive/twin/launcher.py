@@ -678,7 +678,7 @@ class Launcher:
         line = (
             f"lost contact with {', '.join(lost)}: {', '.join(stopping)} "
             + ("needs" if len(stopping) == 1 else "need")
-            + " the network (the twin's force or coupling) and "
+            + " the network (the twin's force, coupling or the lockstep clock) and "
             + ("stops" if len(stopping) == 1 else "stop")
         )
         carrying = [rid for rid in lost if rid in self._carry_on]
