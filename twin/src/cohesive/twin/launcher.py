@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import math
 import os
 import select
 import signal
@@ -70,12 +71,11 @@ WARMUP = 1.0
 """Real time: seconds the robots run at rest before the goal, so start-up stalls are over."""
 VERDICT_WAIT = 1.0
 """Seconds to wait for the twin to say why a trial failed before saying it ourselves."""
-LOSS_GATHER = 2.5
-"""Seconds without a further loss that the launcher waits, once it sees a robot lost, for the
-others a partition takes with it (their tokens go within a lease, 1 s, of each other on a quiet
-router, and were seen 2 s apart on a loaded one), unless every robot is lost before."""
-LOSS_GATHER_MOST = 6.0
-"""The longest the launcher gathers lost robots [s]."""
+LOSS_GATHER = 4.0
+"""The longest the launcher waits, once it sees a robot lost, for the others a partition takes
+with it: until each is lost or has sent its health (once a second) since [s]. Their tokens go
+within a lease (1 s) of each other on a quiet router, and were seen over 2 s apart on a loaded
+one."""
 
 
 class LaunchError(RuntimeError):
@@ -115,6 +115,8 @@ class Observed:
     lock: threading.Lock = field(default_factory=threading.Lock)
     snapshots: dict[int, Snapshot] = field(default_factory=dict)
     health: dict[str, Health] = field(default_factory=dict)
+    heard: dict[str, float] = field(default_factory=dict)
+    """Robot id → when its latest health report came [s, monotonic]."""
     jitter_p99_ms: float = 0.0
     sensing_age_p99_ms: float = 0.0
     status: TwinStatus | None = None
@@ -396,6 +398,7 @@ class Launcher:
         if (health := self._decoded(sample, Health)) is None:
             return
         with self.observed.lock:
+            self.observed.heard[health.robot] = time.monotonic()
             self.observed.health[health.robot] = health
             if self.observed.measuring:
                 self.observed.jitter_p99_ms = max(self.observed.jitter_p99_ms, health.jitter_p99_ms)
@@ -654,20 +657,23 @@ class Launcher:
         agents = set(self.plan.agents)
         return [rid for rid in self.plan.scenario.robot_ids if rid in lost and rid in agents]
 
+    def _loss_known(self, since: float) -> bool:
+        """Whether each of the trial's robots is lost or has sent its health since ``since``."""
+        lost = set(self._lost())
+        with self.observed.lock:
+            heard = dict(self.observed.heard)
+        return all(rid in lost or heard.get(rid, -math.inf) > since for rid in self.plan.agents)
+
     def _raise_if_lost(self, first: int, steps: int) -> None:
-        """Once robots are lost, and no more for LOSS_GATHER (the others a partition takes):
-        LostContactError when each finishes the trial by itself, else LaunchError naming those
-        that stop for want of the network."""
-        lost = self._lost()
-        if not lost:
+        """Once robots are lost, and each other robot is lost too or has been heard from since
+        (at most LOSS_GATHER later): LostContactError when each lost robot finishes the trial
+        by itself, else LaunchError naming those that stop for want of the network."""
+        if not self._lost():
             return
-        now = time.monotonic()
-        quiet, most = now + LOSS_GATHER, now + LOSS_GATHER_MOST
-        while (now := time.monotonic()) < min(quiet, most) and len(lost) < len(self.plan.agents):
-            self.observed.changed.wait(min(quiet, most) - now)
+        since = time.monotonic()
+        while not self._loss_known(since) and time.monotonic() < since + LOSS_GATHER:
+            self.observed.changed.wait(0.05)
             self.observed.changed.clear()
-            if len(more := self._lost()) > len(lost):
-                lost, quiet = more, time.monotonic() + LOSS_GATHER
         if exited := self._exited_child():
             raise LaunchError(exited)
         lost = self._lost()
