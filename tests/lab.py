@@ -33,6 +33,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from tests.runtime import wait_said
+
 CLI = [sys.executable, "-m", "cohesive.cli"]
 SUBNET = "10.77.0"
 """The lab's /24: the machines' addresses are SUBNET.<n>."""
@@ -236,12 +238,7 @@ class Lab:
 
     def wait_for(self, name: str, line: str, timeout: float = 60.0) -> None:
         """Wait until ``name``'s output holds ``line``; fails if it exits first."""
-        deadline = time.monotonic() + timeout
-        while line not in self.log(name):
-            code = self.processes[name].poll()
-            assert code is None, f"{name} exited ({code}): {self.log(name)}"
-            assert time.monotonic() < deadline, f"{name} did not say {line!r}: {self.log(name)}"
-            time.sleep(0.1)  # polling the log, bounded by the deadline
+        wait_said(name, self.processes[name], lambda: self.log(name), line, timeout)
 
     def stop(self, name: str) -> int:
         """End ``name`` as Ctrl-C would, killing it after STOP_WAIT; its exit code."""

@@ -147,3 +147,15 @@ def cohesive_json(*args: str, timeout: float = 180.0) -> dict[str, Any]:
     assert done.returncode == 0, done.stderr
     result: dict[str, Any] = json.loads(done.stdout)
     return result
+
+
+def wait_said(name: str, process: subprocess.Popen[str], log: Callable[[], str], line: str,
+              timeout: float) -> None:  # fmt: skip
+    """Wait until the output of ``process`` (``log()``, named ``name``) holds ``line``; fails
+    when it exits first or after ``timeout`` [s]."""
+    deadline = time.monotonic() + timeout
+    while line not in log():
+        code = process.poll()
+        assert code is None, f"{name} exited ({code}): {log()}"
+        assert time.monotonic() < deadline, f"{name} did not say {line!r}: {log()}"
+        time.sleep(0.1)  # polling the log, bounded by the deadline

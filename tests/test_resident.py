@@ -21,7 +21,7 @@ from cohesive.protocols import keys
 from cohesive.protocols.messages import OfferReply, TrialOffer, decode, encode
 from cohesive.protocols.session import NetworkOptions, open_session
 from tests.conftest import PAPER
-from tests.runtime import RT_FLAGS, dsr_problem, free_endpoint, jitter_ms, unstalled
+from tests.runtime import RT_FLAGS, dsr_problem, free_endpoint, jitter_ms, unstalled, wait_said
 
 GRID = PAPER.parent / "grid9.toml"
 CLI = [sys.executable, "-m", "cohesive.cli"]
@@ -52,12 +52,7 @@ def _start(folder: Path, name: str, argv: list[str]) -> subprocess.Popen[str]:
 
 
 def _wait_for(fleet: Fleet, name: str, line: str) -> None:
-    deadline = time.monotonic() + STARTUP
-    while line not in fleet.log(name):
-        code = fleet.processes[name].poll()
-        assert code is None, f"{name} exited ({code}): {fleet.log(name)}"
-        assert time.monotonic() < deadline, f"{name} did not say {line!r}: {fleet.log(name)}"
-        time.sleep(0.1)  # polling the log, bounded by the deadline
+    wait_said(name, fleet.processes[name], lambda: fleet.log(name), line, STARTUP)
 
 
 @pytest.fixture(scope="module")
