@@ -258,7 +258,7 @@ def _all_running(fleet: Fleet, robots: list[str]) -> bool:
 
 def _cut_mid_trial(fleet: Fleet, argv: list[str], name: str) -> tuple[float, int]:
     """Run ``up ARGV`` and pull every robot host's cable CUT_AT s after the robots run; the
-    Unix time of the cut and up's exit code. The cables are back before this returns."""
+    Unix time just before the cut, and up's exit code. The cables are back before this returns."""
     robots = list(OFFSETS)
     fleet.lab.start("op", "watch", ["fleet", "--watch", "--json", *fleet.secure()])
     fleet.lab.start("op", name, argv)
@@ -267,8 +267,8 @@ def _cut_mid_trial(fleet: Fleet, argv: list[str], name: str) -> tuple[float, int
         assert time.monotonic() < deadline, fleet.lab.log(name)
         time.sleep(0.05)  # the watcher redraws every second; bounded by the deadline
     time.sleep(CUT_AT)
+    cut = time.time()  # just before: nothing the robots did after it can come before the cut
     fleet.lab.cut(*robots)
-    cut = time.time()
     try:
         code = fleet.lab.processes[name].wait(60)
     finally:
