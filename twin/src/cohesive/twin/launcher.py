@@ -71,11 +71,14 @@ WARMUP = 1.0
 """Real time: seconds the robots run at rest before the goal, so start-up stalls are over."""
 VERDICT_WAIT = 1.0
 """Seconds to wait for the twin to say why a trial failed before saying it ourselves."""
+HEALTH_SILENCE = 2.5
+"""Real time: a robot whose health (sent once a second) has not come for this long [s] is lost,
+as when its token goes: a router does not always see a partitioned client's lease run out (in
+the lab, two robots of four kept their tokens until their cables were back)."""
 LOSS_GATHER = 4.0
 """The longest the launcher waits, once it sees a robot lost, for the others a partition takes
-with it: until each is lost or has sent its health (once a second) since [s]. Their tokens go
-within a lease (1 s) of each other on a quiet router, and were seen over 2 s apart on a loaded
-one."""
+with it: until each is lost or has sent its health (once a second) since [s]; a robot that is
+silent for HEALTH_SILENCE is lost."""
 
 
 class LaunchError(RuntimeError):
@@ -647,11 +650,14 @@ class Launcher:
         return self._metrics(first, done - first) if done > first else None
 
     def _lost(self) -> list[str]:
-        """The agents' robots lost so far, by their tokens or by the twin's failure, in
-        scenario order."""
+        """The agents' robots lost so far, by their tokens, by the twin's failure or, in real
+        time once the goal is out, by their silence (HEALTH_SILENCE), in scenario order."""
+        silent_since = time.monotonic() - HEALTH_SILENCE
         with self.observed.lock:
             lost = set(self.observed.lost)
             status = self.observed.status
+            if self.observed.measuring and self.plan.clock == "realtime":
+                lost.update(rid for rid, at in self.observed.heard.items() if at < silent_since)
         if status is not None and status.phase == "failed":
             lost.update(status.lost)
         agents = set(self.plan.agents)
