@@ -93,6 +93,8 @@ class Fleet:
             assert self.lab.stop(name) == 0, self.lab.log(name)
 
     def emulate(self, robots: str, tag: str) -> None:
+        """Start the rig's emulator for ``robots``, its ports under ports-TAG; the same sensor
+        noise in every run (seed 1), so that two trials differ only in what the test did."""
         argv = [
             "emulate",
             str(CARRY),
@@ -100,6 +102,8 @@ class Fleet:
             robots,
             "--links",
             str(self.folder / f"ports-{tag}"),
+            "--seed",
+            "1",
         ]
         self.lab.start("rig", f"emulator-{tag}", [*argv, *RT_FLAGS])
         self.lab.wait_for(f"emulator-{tag}", "ready")
