@@ -115,7 +115,7 @@ def test_handshake_reports_and_watchdog() -> None:
     host = _Host(Firmware(0, physics, sensor_gain=-2.0))
     (capabilities,) = host.send(Hello(), 0.0)
     assert isinstance(capabilities, Capabilities)
-    assert (capabilities.version, capabilities.axes, capabilities.watchdog_ms) == (1, 3, 90)
+    assert (capabilities.version, capabilities.axes, capabilities.watchdog_ms) == (2, 0b111, 90)
     assert capabilities.max_speed == pytest.approx(hardware.max_speed)  # f32 on the wire
     host.send(VelocityCommand((0.0, 0.02, 0.0), 200_000), physics.time)
     reports = host.run(0.1)
@@ -138,7 +138,7 @@ def test_emergency_stop_latches_until_hello_and_bad_frames_are_counted() -> None
     firmware = Firmware(0, physics, sensor_gain=1.0)
     host = _Host(firmware)
     host.send(Hello(), 0.0)
-    host.send(Stop(emergency=True), 0.0)
+    host.send(Stop(Stop.EMERGENCY), 0.0)
     host.send(VelocityCommand((0.02, 0.0, 0.0), 500_000), 0.0)
     reports = host.run(0.3)
     assert reports[-1].status & Status.ESTOP_LATCHED
@@ -151,4 +151,5 @@ def test_emergency_stop_latches_until_hello_and_bad_frames_are_counted() -> None
     replies = host._decode(firmware.receive(b"\x05garbage\x00\x03\x01\x00", physics.time))
     assert firmware.bad_frames == 2
     assert [type(r) for r in replies] == [ErrorReport]  # at most one Error a second
+    assert firmware.refused == 1  # the command during the latch
     assert firmware.stops == 1

@@ -135,7 +135,7 @@ def test_an_agents_own_error_is_what_up_says(tmp_path: Path) -> None:
          "--duration", "2", "--listen", free_endpoint()],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
-    assert done.returncode == 1, done.stderr
+    assert done.returncode == 2, done.stderr  # the agent's own refusal: a mistake in a flag
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1, done.stderr
     assert lines[0].startswith(

@@ -1,8 +1,9 @@
 """The serial driver's life with the in-process emulator on real ptys: an MCU that restarts in
 the middle of a trial stops the robot until it is re-homed; firmware of another link version is
-refused in one line naming both versions; the caller's reads and waits feed the MCU's watchdog,
-and nothing else does; ``connect`` after ``close`` works; an unexpected error on the port's
-thread is counted, reported and followed by a reconnect."""
+refused in one line naming both versions (rule H4 of docs/serial-protocol.md); the caller's
+reads and waits feed the MCU's watchdog, and nothing else does; ``connect`` after ``close``
+works; an unexpected error on the port's thread is counted, reported and followed by a
+reconnect, which keeps the home when the MCU's boot id is the same (R2)."""
 
 from __future__ import annotations
 
@@ -24,6 +25,7 @@ from cohesive.agent.loop import AgentLoop
 from cohesive.agent.scheduling import rt_priority_for_new_threads
 from cohesive.agent.serial_driver import LinkConfig, SerialDriver, SerialLinkError
 from cohesive.agent.transport import Inbound, MemoryTransport
+from cohesive.protocols.hardware import FirmwareVariant, Rig
 from cohesive.protocols.messages import Command, encode
 from cohesive.protocols.scenario import load_scenario
 from cohesive.protocols.serial_link import (
@@ -53,9 +55,10 @@ def _wait_for(condition: Callable[[], bool], timeout: float, what: str) -> None:
 
 
 @contextmanager
-def _emulated(tmp_path: Path, **options: int) -> Iterator[Emulator]:
+def _emulated(tmp_path: Path, variant: FirmwareVariant | None = None) -> Iterator[Emulator]:
+    rig = Rig(firmware=variant or FirmwareVariant())
     with rt_priority_for_new_threads(RT_PRIORITY), Emulator(
-        SCENARIO, [ROBOT, "r2"], tmp_path, seed=2, **options
+        SCENARIO, [ROBOT, "r2"], tmp_path, rig, seed=2
     ) as emulator:  # fmt: skip
         yield emulator
 
@@ -125,7 +128,9 @@ def _answer_with(
                 data = b""
             for raw in splitter.feed(data):
                 if isinstance(decode_frame(raw)[1], Hello):
-                    answer = Capabilities(capabilities_version, 3, 90, 0.05, 10.0)
+                    answer = Capabilities(
+                        capabilities_version, 7, 90, 5000, 1000, 0.05, 1e-4, 10.0, 0, 0, 1
+                    )
                     os.write(fd, encode_frame(answer, seq, version))
             report = SensorReport(round((time.monotonic() - start) * 1e6), (0, 0, 0), (0, 0, 0), 1)
             try:
@@ -138,7 +143,7 @@ def _answer_with(
 
 
 @pytest.mark.parametrize(
-    ("frames", "claimed"), [(2, 2), (1, 7)], ids=["other-frames", "other-capabilities"]
+    ("frames", "claimed"), [(1, 1), (2, 7)], ids=["other-frames", "other-capabilities"]
 )
 def test_incompatible_firmware_is_one_line_naming_both_versions(
     tmp_path: Path, frames: int, claimed: int
@@ -161,17 +166,18 @@ def test_incompatible_firmware_is_one_line_naming_both_versions(
     os.close(host)
     assert str(refused.value) == (
         f"--port {link}: the robot's firmware speaks serial link version {claimed}, this host "
-        "version 1: update one of them"
+        "version 2: update one of them"
     )
     assert took < 1.0  # said at once, not after the connect timeout
 
 
-def test_the_emulated_firmware_of_another_version_is_refused(tmp_path: Path) -> None:
+def test_the_emulated_version_1_firmware_is_refused(tmp_path: Path) -> None:
     with (
-        _emulated(tmp_path, link_version=3) as emulator,
-        pytest.raises(SerialLinkError, match="speaks serial link version 3, this host "),
+        _emulated(tmp_path, FirmwareVariant(link_version=1)) as emulator,
+        pytest.raises(SerialLinkError, match="speaks serial link version 1, this host version 2"),
     ):
         _driver(emulator).connect()
+    assert emulator.firmware[0].bad_frames >= 1  # it dropped the Hello: a v1 MCU cannot parse it
 
 
 def test_reads_and_rehome_feed_the_watchdog_and_a_stalled_caller_lets_it_trip(
@@ -222,11 +228,11 @@ def test_an_unexpected_error_on_the_ports_thread_is_counted_reported_and_reconne
         armed.set()
         faults: set[str] = set()
         deadline = time.monotonic() + 3.0
-        while not (dropped["serial_reader"] and driver.reconnects and "restarted" in str(faults)):
+        while not (dropped["serial_reader"] and driver.reconnects and "" in faults):
             assert time.monotonic() < deadline, faults
-            faults.add(driver.read().fault)
+            fault = driver.read().fault
+            faults.add(fault if fault or driver.reconnects else "before the reconnect")
             time.sleep(0.002)
         assert dropped["serial_reader"] == 1
         assert "serial reader failed (ValueError: injected)" in faults
-        driver.rehome()  # the new handshake is a restart as far as the driver can tell
-        assert driver.read().fault == ""
+        assert not any("restarted" in fault for fault in faults)  # the same boot id: a glitch

@@ -1,5 +1,7 @@
 """The serial frame codec: every message survives a round trip; any other bytes (random,
-truncated, corrupted) give FrameError and nothing else; the splitter resynchronises."""
+truncated, corrupted) give FrameError and nothing else; the splitter resynchronises, drops a
+leading partial frame uncounted (F4) and an overlong one counted (F3); the sizes and the
+bandwidth docs/serial-protocol.md states are the codec's."""
 
 from __future__ import annotations
 
@@ -19,11 +21,14 @@ from cohesive.protocols.serial_link import (
     FrameSplitter,
     Heartbeat,
     Hello,
+    LinkVersionError,
     SensorReport,
     Stop,
     VelocityCommand,
+    asked_version,
     crc16,
     decode_frame,
+    encode_body,
     encode_frame,
 )
 
@@ -33,18 +38,24 @@ u16 = st.integers(0, 2**16 - 1)
 u32 = st.integers(0, 2**32 - 1)
 
 frames: st.SearchStrategy[Frame] = st.one_of(
-    st.builds(Hello, version=st.integers(0, 255)),
+    st.builds(Hello, version=st.integers(0, 255), dt_us=u32, heartbeat_ms=u16),
     st.builds(
         Capabilities,
         version=st.integers(0, 255),
-        axes=st.integers(1, 3),
+        axes=st.integers(0, 7),
         watchdog_ms=u16,
+        report_period_us=u32,
+        loop_rate_hz=u16,
         max_speed=f32,
+        encoder_resolution=f32,
         force_range=f32,
+        force_unit=st.integers(0, 255),
+        force_sign=st.integers(-128, 127),
+        boot_id=u32,
     ),
     st.builds(SensorReport, mcu_time_us=u32, position=vec, force=vec, status=u16),
     st.builds(VelocityCommand, velocity=vec, duration_us=u32),
-    st.builds(Stop, emergency=st.booleans()),
+    st.builds(Stop, mode=st.integers(0, 255)),
     st.builds(Heartbeat, time_us=u32),
     st.builds(ErrorReport, code=st.integers(0, 255), text=st.text(max_size=60)),
 )
@@ -117,8 +128,48 @@ def test_wrong_version_unknown_type_and_bad_length_are_named() -> None:
     with pytest.raises(FrameError, match="link version 9"):
         decode_frame(frame(bytes([9, 0x30, 0, 0]) + b"\x00\x00\x00\x00"))
     with pytest.raises(FrameError, match="unknown frame type 0x55"):
-        decode_frame(frame(bytes([1, 0x55, 0, 0])))
+        decode_frame(frame(bytes([2, 0x55, 0, 0])))
     with pytest.raises(FrameError, match="Heartbeat payload of 2 bytes"):
-        decode_frame(frame(bytes([1, 0x30, 0, 0]) + b"\x01\x02"))
+        decode_frame(frame(bytes([2, 0x30, 0, 0]) + b"\x01\x02"))
     with pytest.raises(FrameError, match="CRC mismatch"):
-        decode_frame(frame(bytes([1, 0x30, 0, 0]) + b"\x00" * 4)[:-1] + b"\x07")
+        decode_frame(frame(bytes([2, 0x30, 0, 0]) + b"\x00" * 4)[:-1] + b"\x07")
+
+
+def test_any_hello_says_the_version_it_asks_for() -> None:
+    v1_hello = encode_body(bytes([1, Hello.TYPE, 0, 0, 1]))  # a version-1 host's Hello
+    with pytest.raises(LinkVersionError, match="link version 1, expected 2"):
+        decode_frame(v1_hello[:-1])
+    assert asked_version(v1_hello[:-1]) == 1
+    assert asked_version(encode_body(bytes([9, Hello.TYPE, 0, 0, 9, 1, 2, 3]))[:-1]) == 9
+    assert asked_version(encode_frame(Hello(), 0)[:-1]) == 2
+    assert asked_version(encode_frame(Heartbeat(5), 0)[:-1]) is None
+    assert asked_version(encode_body(bytes([2, Hello.TYPE, 0, 0]))[:-1]) is None  # no payload
+    corrupted = bytearray(v1_hello[:-1])
+    corrupted[-1] ^= 0x10
+    assert asked_version(bytes(corrupted).replace(b"\x00", b"\x01")) is None
+
+
+def test_a_leading_partial_frame_is_dropped_uncounted_and_an_overlong_one_counted() -> None:
+    report = encode_frame(SensorReport(7, (0, 0, 0), (0, 0, 0), 1), 3)
+    splitter = FrameSplitter(leading_partial=True)
+    assert splitter.feed(report[5:] + report) == [report[:-1]]
+    assert (splitter.partial, splitter.overflows) == (len(report) - 6, 0)
+    overlong = bytes(range(1, 256)) * 2  # no delimiter in 510 bytes
+    for chunk in (overlong[:300], overlong[300:] + DELIMITER + report):
+        frames = splitter.feed(chunk)
+    assert frames == [report[:-1]]
+    assert splitter.overflows == 1
+    assert FrameSplitter().feed(overlong + DELIMITER) == []
+
+
+def test_the_documented_sizes_and_bandwidth() -> None:
+    """docs/serial-protocol.md, section Bandwidth: a report and a command are 62 bytes on the
+    wire, 17.9 % of 115 200 baud 8N1 at δt 30 ms and 72.9 % with 5 ms reports."""
+    report = encode_frame(SensorReport(0, (1, 1, 1), (1, 1, 1), 1), 1)
+    command = encode_frame(VelocityCommand((1, 1, 1), 30_000), 1)
+    longest = encode_frame(ErrorReport(1, "é" * 200), 1)
+    assert (len(report), len(command), len(longest)) == (38, 24, 209)
+    bytes_per_second = 115_200 / 10  # 8N1: a start bit, 8 data bits and a stop bit
+    at_dt = (len(report) + len(command)) / 0.03 / bytes_per_second
+    fast = (len(report) / 0.005 + len(command) / 0.03) / bytes_per_second
+    assert (round(100 * at_dt, 1), round(100 * fast, 1)) == (17.9, 72.9)

@@ -3,7 +3,9 @@ robot's own config (``robot.toml``), and the scenario the robot then runs.
 
 An offer is refused, with the reason, when its text is damaged (its SHA-256), its scenario is
 invalid or leaves this robot out, its gains fail the law checks, its virtual source would need
-the robot faster than its own ``max_speed``, or its workspace leaves the robot's envelope. Where
+the robot faster than its own ``max_speed``, its workspace leaves the robot's envelope, or the
+Capabilities its microcontroller sent do not fit the trial (``cohesive.agent.fit``: axes,
+report period, loop rate, watchdog, speed limit, force range). Where
 the scenario gives a hardware fact the robot's config also gives, the robot's own wins: the
 scenario it runs takes the robot's speed limit, and each difference is reported.
 """
@@ -18,11 +20,13 @@ import msgspec
 import numpy as np
 import numpy.typing as npt
 
+from cohesive.agent.fit import fit_problem, trial_needs
 from cohesive.agent.gains import GainError, check_law, file_origins, pinned_eigenvalues
 from cohesive.protocols.errors import UserError
 from cohesive.protocols.messages import TrialOffer
 from cohesive.protocols.robot_config import RobotConfig
 from cohesive.protocols.scenario import Law, Scenario, parse_scenario, source_peak_speed
+from cohesive.protocols.serial_link import Capabilities
 
 
 @dataclass(frozen=True)
@@ -41,8 +45,11 @@ def scenario_digest(text: str) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
-def check_offer(offer: TrialOffer, config: RobotConfig) -> Accepted | str:
-    """The trial ``offer`` asks of the robot ``config`` describes, or why it is refused."""
+def check_offer(
+    offer: TrialOffer, config: RobotConfig, capabilities: Capabilities | None = None
+) -> Accepted | str:
+    """The trial ``offer`` asks of the robot ``config`` describes, or why it is refused;
+    ``capabilities`` are its microcontroller's, for a hardware robot whose link is up."""
     if scenario_digest(offer.scenario) != offer.sha256:
         return "scenario: its SHA-256 does not match the offer's; the text was damaged"
     source = f"trial {offer.trial}"
@@ -58,6 +65,11 @@ def check_offer(offer: TrialOffer, config: RobotConfig) -> Accepted | str:
         return "coupling: is for hardware robots; this one is a soft robot (driver sim)"
     if problem := limits_problem(scenario, config):
         return problem
+    if capabilities is not None:
+        needs = trial_needs(scenario, config.id)
+        sign, scale = config.force_sign, config.force_scale
+        if problem := fit_problem(config.id, capabilities, needs, sign, scale):
+            return problem
     lambdas = pinned_eigenvalues(scenario)
     try:
         law = check_law(scenario.law, lambdas, scenario.dt, file_origins(source), offer.law)

@@ -38,6 +38,7 @@ from cohesive.agent.loop import AgentLoop
 from cohesive.agent.offers import Accepted, check_offer
 from cohesive.agent.presence import own_info
 from cohesive.agent.sensing import QueriedForce
+from cohesive.agent.serial_driver import SerialDriver
 from cohesive.agent.service import Notifier
 from cohesive.agent.transport import Inbound, ZenohTransport
 from cohesive.protocols import keys
@@ -234,7 +235,8 @@ class ResidentAgent:
             self._dropped["offer"] += 1
             self._answer(item.query, str(exc))
             return
-        verdict = check_offer(offer, self.config)
+        capabilities = self._driver.capabilities if isinstance(self._driver, SerialDriver) else None
+        verdict = check_offer(offer, self.config, capabilities)
         if isinstance(verdict, str):
             self._say(f"refused trial {offer.trial}: {verdict}")
             self._answer(item.query, verdict)

@@ -1,25 +1,28 @@
 """The serial driver: a robot's microcontroller over the serial link (pyserial).
 
 A reader thread owns the port: it opens it with ``serial.serial_for_url`` (``/dev/tty…``,
-``socket://host:port``, ``loop://``), says Hello, waits for Capabilities, and then keeps the
-latest sensor report. When the port fails or vanishes, or the thread meets any other error
-(counted), it closes the port and reopens it with exponential backoff; frames that fail their
-CRC or framing are counted and skipped. The loop's thread calls ``read`` and ``command``; only a
+``socket://host:port``, ``loop://``), discards the partial frame the port may hold (F4), says
+Hello with δt and its heartbeat period (H1), waits for Capabilities, checks that they fit the
+trial (C3, ``cohesive.agent.fit``), and then keeps the latest sensor report. When the port
+fails or vanishes, or the thread meets any other error (counted), it closes the port and
+reopens it with exponential backoff; frames that fail their CRC or framing are counted and
+skipped. The loop's thread calls ``read`` and ``command``; only a
 read that finds the latest report too old waits, at most ``FRESH_WAIT``, for the next.
 
 The force is tared and the home taken at ``connect`` (the object is then undeformed), and again
 at ``rehome`` (a new trial); the force is converted with the robot's ``force_sign`` and
 ``force_scale``. A reading carries a fault, so the loop stops the robot at once, when the link
-is down, the latest report is older than ``report_timeout``, or the firmware speaks another link
-version. A new handshake after the first (a reconnect: the driver cannot tell a glitch from a
-reboot, and many boards reset when their port opens) or the MCU's clock going back means the
-MCU restarted and its encoder counts from a new zero: every reading then carries
-``RESTART_FAULT`` and every command is a hold, until ``rehome``.
+is down, the latest report is older than ``report_timeout``, the force sensor saturates, or the
+firmware speaks another link version or does not fit the trial. A report that says no Hello came
+since power-up, a handshake with a new boot id, or the MCU's clock going back means the MCU
+restarted (R2) and its encoder counts from a new zero: every reading then carries
+``RESTART_FAULT`` and every command is a hold, until ``rehome``. A reconnect to the same boot id
+(a glitch of the link) keeps the home.
 
 Heartbeats come from the caller's threads, never the reader's: ``read`` (every update of the
 loop) and the waits of ``connect`` and ``rehome`` feed the MCU's watchdog when nothing went out
-for a third of it. A robot at rest under a live loop keeps its watchdog fed; a dead or hung loop
-sends nothing, and the MCU stops the robot.
+for the heartbeat period, δt (W3). A robot at rest under a live loop keeps its watchdog fed; a
+dead or hung loop sends nothing, and the MCU stops the robot.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ import math
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,8 +43,10 @@ from cohesive.agent.drivers import Array, ConnectedOnEnter, Reading
 from cohesive.agent.motion import Motion
 from cohesive.protocols.errors import UserError
 from cohesive.protocols.serial_link import (
+    DELIMITER,
     LINK_VERSION,
     Capabilities,
+    ErrorCode,
     ErrorReport,
     Frame,
     FrameError,
@@ -85,6 +91,7 @@ RESTART_FAULT = (
     "the microcontroller restarted: its position reference is lost; start the trial again"
 )
 """Every reading's fault after an MCU restart, until ``rehome``."""
+SATURATED_FAULT = "the robot's force sensor is saturated (beyond its force_range)"
 
 
 class SerialLinkError(UserError):
@@ -103,6 +110,8 @@ class LinkConfig:
     report_timeout: float = 0.0225
     """A reading whose latest report is older than this [s] is a fault; the agent uses
     0.75 δt, so that a silent robot is stopped within 2 δt."""
+    dt: float = 0.03
+    """The trial's update period δt [s], told to the MCU in Hello; also the heartbeat period."""
 
 
 class _SampleClock:
@@ -138,15 +147,20 @@ class SerialDriver(ConnectedOnEnter):
     """A robot on a serial link (``drivers.Coupled`` adds a mixed trial's emulated forces from
     springs to virtual robots). Malformed frames are counted in ``dropped["serial"]``, failures of
     the port's thread in ``dropped["serial_reader"]``. ``read``, ``command``, ``heartbeat``,
-    ``stop`` and ``rehome`` may be called from any thread but the port's."""
+    ``stop`` and ``rehome`` may be called from any thread but the port's. ``fit`` says why
+    Capabilities do not fit the trial ("" when they do); ``on_restart`` is called, on the
+    port's thread, each time the MCU is seen to restart."""
 
     def __init__(
         self,
         config: LinkConfig,
         clock: Clock,
         dropped: Counter[str],
+        fit: Callable[[Capabilities], str] | None = None,
     ) -> None:
         self.config = config
+        self.fit = fit
+        self.on_restart: Callable[[str], None] | None = None
         self._clock = clock
         self._dropped = dropped
         self._lock = threading.Lock()
@@ -158,8 +172,10 @@ class SerialDriver(ConnectedOnEnter):
         self._sent_at = -math.inf
         """When the last frame went out, on the clock [s]."""
         self._capabilities: Capabilities | None = None
-        self._handshaken = False
-        """Whether Capabilities came since ``connect``: another one is a restart."""
+        self._boot_id: int | None = None
+        """The boot id of the first handshake since ``connect``: another one is a restart."""
+        self._awaiting = False
+        """Whether a Hello went out and its Capabilities have not come yet."""
         self._hello_wanted = False
         """Set and cleared by the port's thread only."""
         self._report: SensorReport | None = None
@@ -217,9 +233,9 @@ class SerialDriver(ConnectedOnEnter):
         )
         with self._lock:
             self._port = port
-        splitter = FrameSplitter()
-        self._send(Hello())
-        hello_at = self._clock.now()
+            self._seq = 0  # Q1: from 0 at each opening
+        splitter = FrameSplitter(leading_partial=True)
+        hello_at = self._hello()
         while not self._stop.is_set():
             data = port.read(max(1, port.in_waiting))
             receipt = self._clock.now()
@@ -233,33 +249,37 @@ class SerialDriver(ConnectedOnEnter):
                             self._incompatible = _versions(exc.version)
                     continue
                 self._receive(message, receipt)
-            if self._hello_wanted or (
-                self._capabilities is None and receipt - hello_at > HANDSHAKE_TIMEOUT
-            ):
+            if self._hello_wanted or (self._awaiting and receipt - hello_at > HANDSHAKE_TIMEOUT):
                 self._hello_wanted = False
-                self._send(Hello())
-                hello_at = receipt
+                hello_at = self._hello()
         self._lost("closed")
 
+    def _hello(self) -> float:
+        """Say Hello, after a lone delimiter that ends any partial frame in the MCU (H1); when."""
+        with self._lock:
+            self._awaiting = True
+            port = self._port
+        if port is not None:
+            with contextlib.suppress(serial.SerialTimeoutException):
+                port.write(DELIMITER)
+        dt = self.config.dt
+        self._send(Hello(LINK_VERSION, round(dt * 1e6), round(dt * 1e3)))
+        return self._clock.now()
+
     def _receive(self, message: Frame, receipt: float) -> None:
+        restart = ""
         with self._lock:
             if isinstance(message, Capabilities):
-                if message.version != LINK_VERSION:
-                    self._incompatible = _versions(message.version)
-                    return
-                if self._handshaken:
-                    self._restarted()
-                self._handshaken = True
-                self._incompatible = ""
-                self._capabilities = message
-                self._clocks = _SampleClock()  # perhaps another MCU, or the same one restarted
-                self._problem = ""
+                restart = self._handshake(message)
             elif isinstance(message, SensorReport) and self._capabilities is not None:
                 restarts = self._clocks.restarts
                 self._report_time = self._clocks.sample_time(message.mcu_time_us, receipt)
                 if self._clocks.restarts != restarts:
-                    self._restarted()
+                    restart = self._restarted("its clock went back")
                     self._hello_wanted = True  # its capabilities, perhaps new firmware's
+                elif message.status & Status.NO_HELLO and not self._awaiting:
+                    restart = self._restarted("it reports no Hello since power-up")
+                    self._hello_wanted = True
                 self._report = message
                 self._reported.notify_all()
                 if self._taring:
@@ -272,11 +292,33 @@ class SerialDriver(ConnectedOnEnter):
                         self._ready.set()
             elif isinstance(message, ErrorReport):
                 self.errors.append(message.text)
+                if message.code == ErrorCode.UNSUPPORTED_VERSION:
+                    self._incompatible = f"{_versions(None)} ({message.text})"
+        if restart and self.on_restart is not None:
+            self.on_restart(restart)
 
-    def _restarted(self) -> None:
-        """The MCU restarted: its encoder counts from a new zero (with the lock held)."""
+    def _handshake(self, message: Capabilities) -> str:
+        """Take the MCU's Capabilities (with the lock held); why it restarted, or ""."""
+        self._awaiting = False
+        if message.version != LINK_VERSION:
+            self._incompatible = _versions(message.version)
+            return ""
+        restart = ""
+        if self._boot_id is not None and message.boot_id != self._boot_id:
+            restart = self._restarted(f"boot id {self._boot_id:#x}, now {message.boot_id:#x}")
+        self._boot_id = message.boot_id
+        self._incompatible = self.fit(message) if self.fit else ""
+        self._capabilities = message
+        self._clocks = _SampleClock()  # perhaps another MCU, or the same one restarted
+        self._problem = ""
+        return restart
+
+    def _restarted(self, why: str) -> str:
+        """The MCU restarted: its encoder counts from a new zero (with the lock held). The
+        restart, in words."""
         self._home_fault = RESTART_FAULT
         self._tare_samples = []  # a tare under way starts again, from the new power-up
+        return f"the microcontroller restarted ({why})"
 
     def _send(self, message: Frame) -> bool:
         """Write one frame without waiting; False when the link is down or full."""
@@ -314,7 +356,7 @@ class SerialDriver(ConnectedOnEnter):
             self._tare_samples = []
             self._taring = True
             self._home_fault = self._incompatible = ""
-            self._handshaken = False
+            self._boot_id = None
         self._thread = threading.Thread(target=self._serve, name="serial", daemon=True)
         self._thread.start()
         try:
@@ -357,14 +399,22 @@ class SerialDriver(ConnectedOnEnter):
                     f"--port {self.config.url}: {what} within {CONNECT_TIMEOUT:g} s ({problem})"
                 )
 
+    @property
+    def capabilities(self) -> Capabilities | None:
+        """The MCU's latest Capabilities, None while the link is down."""
+        with self._lock:
+            return self._capabilities
+
     def heartbeat(self) -> None:
-        """Feed the MCU's watchdog when nothing went out for a third of it. ``read`` calls it:
-        the loop's own calls keep the robot alive while it holds still, and a hung loop lets
-        the watchdog stop the robot."""
+        """Feed the MCU's watchdog when nothing went out for the heartbeat period (δt, or a
+        third of the watchdog when that is shorter). ``read`` calls it: the loop's own calls
+        keep the robot alive while it holds still, and a hung loop lets the watchdog stop it."""
         now = self._clock.now()
         with self._lock:
             capabilities, quiet = self._capabilities, now - self._sent_at
-        if capabilities is not None and quiet >= capabilities.watchdog_ms * 1e-3 / 3:
+        if capabilities is None:
+            return
+        if quiet >= min(self.config.dt, capabilities.watchdog_ms * 1e-3 / 3):
             self._send(Heartbeat(round(now * 1e6) % CLOCK_WRAP))
 
     def read(self) -> Reading:
@@ -390,6 +440,8 @@ class SerialDriver(ConnectedOnEnter):
             problem = "emergency stop latched on the robot"
         if not problem and report.status & Status.SENSOR_FAULT:
             problem = "the robot reports a force sensor fault"
+        if not problem and report.status & Status.FORCE_SATURATED:
+            problem = SATURATED_FAULT
         if problem:
             return Reading(now, position, None, fault=problem)
         force = self.config.force_gain * (np.array(report.force, dtype=np.float64) - tare)
@@ -431,9 +483,13 @@ class SerialDriver(ConnectedOnEnter):
             self._thread.join()
 
 
-def _versions(firmware: int) -> str:
-    """The one-line fault of an incompatible firmware."""
+def _versions(firmware: int | None) -> str:
+    """The one-line fault of an incompatible firmware (H4); ``firmware`` None: the MCU said
+    it does not speak this host's version."""
+    speaks = (
+        "another serial link version" if firmware is None else f"serial link version {firmware}"
+    )
     return (
-        f"the robot's firmware speaks serial link version {firmware}, this host version "
-        f"{LINK_VERSION}: update one of them"
+        f"the robot's firmware speaks {speaks}, this host version {LINK_VERSION}: "
+        "update one of them"
     )

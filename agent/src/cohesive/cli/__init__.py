@@ -21,6 +21,10 @@ from cohesive.protocols.errors import UserError
 
 COMMANDS: dict[str, tuple[str, str]] = {
     "agent": ("cohesive.agent.commands.agent", "run one robot's agent (soft or hardware)"),
+    "conformance": (
+        "cohesive.agent.commands.conformance",
+        "check a robot's firmware against the serial protocol, rule by rule",
+    ),
     "sim": ("cohesive.twin.commands.sim", "simulate a scenario offline (paper Table I)"),
     "design": ("cohesive.twin.commands.design", "choose gains and check stability (paper Fig. 2)"),
     "paper": ("cohesive.twin.commands.paper", "regenerate the paper's simulation figures, Table I"),

@@ -1,5 +1,6 @@
 """The robots' hardware as the emulator plays it, and the rig file that says how the true rig
-differs from the scenario (``cohesive emulate --rig``).
+differs from the scenario (``cohesive emulate --rig``), down to firmware that breaks the serial
+protocol's rules in one chosen way (its ``[firmware]`` table).
 
 The defaults describe a small wheeled robot like the paper's: geared DC motors under a PI plus
 feed-forward velocity loop (the paper's Fig. 4), wheel encoders, and a strain-gauge load cell
@@ -14,6 +15,11 @@ from typing import Annotated
 import msgspec
 
 from cohesive.protocols.config_file import ConfigError, read_config
+from cohesive.protocols.serial_link import LINK_VERSION
+
+EMULATOR_MARKER = ".cohesive-emulator"
+"""A file the emulator keeps in its folder of port links: a port whose link sits beside it is
+an emulator's, and ``cohesive conformance`` drives it without asking for --yes."""
 
 Positive = Annotated[float, msgspec.Meta(gt=0.0)]
 NonNegative = Annotated[float, msgspec.Meta(ge=0.0)]
@@ -61,6 +67,20 @@ class Hardware(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=
     """Largest force the sensor reads [N]; readings saturate there."""
 
 
+class FirmwareVariant(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """How the emulated firmware departs from a full, current one; the defaults depart in
+    nothing. Too-slow reports and a lower speed limit are the ``[hardware]`` table's
+    report_period and max_speed."""
+
+    link_version: Annotated[int, msgspec.Meta(ge=1, le=255)] = LINK_VERSION
+    """The serial link version it speaks; 1 plays a version-1 firmware: it drops every frame
+    of a version-2 host as bad, and its own frames carry 1."""
+    axes: Annotated[str, msgspec.Meta(pattern="^(x?y?z?)$", min_length=1)] = "xyz"
+    """The axes it drives and senses, in order ("x", "xy", "yz", …); the others read 0."""
+    restart_after: NonNegative = 0.0
+    """Its MCU restarts once, this long after its first velocity command [s]; 0: never."""
+
+
 class RigSpring(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
     """The true stiffness of one of the scenario's springs."""
 
@@ -76,6 +96,8 @@ class Rig(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True)
 
     springs: list[RigSpring] = msgspec.field(default_factory=list)
     hardware: Hardware | None = None
+    firmware: FirmwareVariant = FirmwareVariant()
+    """The emulated robots' firmware (every emulated robot runs the same)."""
 
 
 def load_rig(path: str | Path, pairs: set[frozenset[str]]) -> Rig:

@@ -5,8 +5,9 @@ delimiter, so a receiver resynchronises at the next zero after any corruption. I
 
     version u8 | type u8 | seq u16 | payload … | crc u16      (little-endian)
 
-with CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF) over everything before it. The full
-specification, for firmware authors, is docs/serial-protocol.md. ``decode_frame`` raises only
+with CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF) over everything before it. The header's
+version is the sender's link version. The normative specification, for firmware authors, is
+docs/serial-protocol.md; rules are cited by number (F1, H3, …). ``decode_frame`` raises only
 ``FrameError``, whatever the bytes (``LinkVersionError`` for an intact frame of another version).
 """
 
@@ -19,11 +20,15 @@ from typing import Any, ClassVar
 
 from cobs import cobs
 
-LINK_VERSION = 1
-"""Bumped on any incompatible change; both ends refuse other versions at the handshake."""
+LINK_VERSION = 2
+"""Bumped on any incompatible change; both ends refuse other versions at the handshake (H4)."""
 DELIMITER = b"\x00"
 MAX_FRAME = 256
-"""Longest decoded frame [bytes]; longer input is a FrameError."""
+"""Longest decoded frame a receiver accepts [bytes] (F3); longer input is a FrameError."""
+MAX_ENCODED = MAX_FRAME + 2
+"""Longest COBS encoding of a MAX_FRAME frame [bytes]: the splitter drops longer runs."""
+ERROR_TEXT = 200
+"""Most UTF-8 bytes of an Error's text."""
 
 Vector3 = tuple[float, float, float]
 
@@ -42,42 +47,78 @@ class LinkVersionError(FrameError):
 
 @dataclass(frozen=True)
 class Hello:
-    """Host → MCU, first after opening the port: the link version the host speaks."""
+    """Host → MCU, first after opening the port (H1): the link version the host speaks, the
+    trial's update period and how often the host sends something when idle."""
 
     TYPE: ClassVar[int] = 0x01
-    FORMAT: ClassVar[str] = "<B"
+    FORMAT: ClassVar[str] = "<BIH"
     version: int = LINK_VERSION
+    dt_us: int = 30_000
+    """The host's update period δt [µs]."""
+    heartbeat_ms: int = 30
+    """The host sends a frame at least this often [ms], a Heartbeat when it has nothing else."""
+
+
+class Axes:
+    """Bits of ``Capabilities.axes``."""
+
+    X = 1 << 0
+    Y = 1 << 1
+    Z = 1 << 2
+    ALL = X | Y | Z
+
+
+class ForceUnit:
+    """Values of ``Capabilities.force_unit``."""
+
+    NEWTON = 0
+    RAW = 1
+    """The sensor's own unit: the host applies its configured force_scale [N per unit]."""
 
 
 @dataclass(frozen=True)
 class Capabilities:
-    """MCU → host, the answer to Hello: what this robot can do."""
+    """MCU → host, the answer to Hello: what this robot can do (C1)."""
 
     TYPE: ClassVar[int] = 0x02
-    FORMAT: ClassVar[str] = "<BBHff"
+    FORMAT: ClassVar[str] = "<BBHIHfffBbI"
     version: int
     axes: int
-    """Axes driven and sensed (1–3), from x."""
+    """Axis mask: bit 0 x, bit 1 y, bit 2 z (``Axes``); the axes driven and sensed."""
     watchdog_ms: int
-    """The MCU stops the motors when no Velocity or Heartbeat arrives for this long [ms]."""
+    """The MCU holds when no Velocity or Heartbeat arrives for this long, once armed [ms]."""
+    report_period_us: int
+    """The longest time between two sensor reports [µs]."""
+    loop_rate_hz: int
+    """The velocity loop's rate [Hz]."""
     max_speed: float
-    """Speed limit the velocity loop enforces [m/s]."""
+    """Speed limit on the norm of a commanded velocity [m/s]."""
+    encoder_resolution: float
+    """Distance per encoder count [m]."""
     force_range: float
-    """Largest force the sensor reads [N]."""
+    """Largest force magnitude the sensor reads, per axis [force_unit]."""
+    force_unit: int
+    """``ForceUnit``: newtons, or the sensor's raw unit."""
+    force_sign: int
+    """+1: forces follow the document's sign convention (S4); −1: the opposite; 0: unknown to
+    the firmware (the robot's configured force_sign decides)."""
+    boot_id: int
+    """Non-zero, fixed from one power-up to the next reset, different after it (R1)."""
 
 
 @dataclass(frozen=True)
 class SensorReport:
-    """MCU → host, once per sensor sample (at least every δt)."""
+    """MCU → host, every report period at most (S1)."""
 
     TYPE: ClassVar[int] = 0x10
     FORMAT: ClassVar[str] = "<I3f3fH"
     mcu_time_us: int
-    """MCU clock at the sample [µs], wrapping at 2³²."""
+    """MCU clock when the encoder was read, the end of the force's averaging window [µs],
+    wrapping at 2³²."""
     position: Vector3
     """Encoder displacement since power-up [m; robot frame]."""
     force: Vector3
-    """Raw force-sensor reading [N; sensor frame, before tare, sign and scale]."""
+    """Mean load-cell reading over the window [force_unit; sensor frame, before tare]."""
     status: int
     """Status bits, see ``Status``."""
 
@@ -99,7 +140,7 @@ class VelocityCommand:
     velocity: Vector3
     """[m/s; robot frame]"""
     duration_us: int
-    """How long the command lasts before the robot holds [µs], from its receipt."""
+    """How long the command lasts before the robot holds [µs], from its receipt (V1)."""
 
     def pack_fields(self) -> tuple[Any, ...]:
         return (*self.velocity, self.duration_us)
@@ -112,11 +153,14 @@ class VelocityCommand:
 
 @dataclass(frozen=True)
 class Stop:
-    """Host → MCU: stop now; ``emergency`` latches until a Hello re-arms the robot."""
+    """Host → MCU: ``HOLD`` holds where the robot is, motors powered (P1); any other mode is an
+    emergency stop, motors off, latched until a Hello (P2, P3)."""
 
     TYPE: ClassVar[int] = 0x21
-    FORMAT: ClassVar[str] = "<?"
-    emergency: bool = False
+    FORMAT: ClassVar[str] = "<B"
+    HOLD: ClassVar[int] = 0
+    EMERGENCY: ClassVar[int] = 1
+    mode: int = HOLD
 
 
 @dataclass(frozen=True)
@@ -137,17 +181,25 @@ class ErrorReport:
     FORMAT: ClassVar[str] = "<B"
     code: int
     text: str = ""
-    """Short UTF-8 explanation, after the code byte (at most 200 bytes)."""
+    """Short UTF-8 explanation, after the code byte (at most ERROR_TEXT bytes)."""
 
 
 class Status:
-    """Bits of ``SensorReport.status``."""
+    """Bits of ``SensorReport.status`` (S5); the others are reserved, sent as 0."""
 
     MOTORS_ENABLED = 1 << 0
+    """The velocity loop drives the motors (moving or holding); clear after an e-stop."""
     ESTOP_LATCHED = 1 << 1
     WATCHDOG_TRIPPED = 1 << 2
+    """Not armed: from power-up and each Hello until a command, and after an expiry."""
     SPEED_LIMITED = 1 << 3
+    """The command under way was clamped to the speed limit."""
     SENSOR_FAULT = 1 << 4
+    NO_HELLO = 1 << 5
+    """No Hello since power-up: set in every report after a reset until the host's Hello."""
+    FORCE_SATURATED = 1 << 6
+    """An axis of the force reading is at ±force_range."""
+    DEFINED = (1 << 7) - 1
 
 
 class ErrorCode:
@@ -157,6 +209,7 @@ class ErrorCode:
     UNSUPPORTED_VERSION = 2
     MOTOR_FAULT = 3
     SENSOR_FAULT = 4
+    COMMAND_REFUSED = 5
 
 
 Frame = Hello | Capabilities | SensorReport | VelocityCommand | Stop | Heartbeat | ErrorReport
@@ -175,25 +228,46 @@ def crc16(data: bytes) -> int:
 
 def _payload(message: Frame) -> bytes:
     if isinstance(message, ErrorReport):
-        return struct.pack(message.FORMAT, message.code) + message.text.encode()[:200]
+        return struct.pack(message.FORMAT, message.code) + message.text.encode()[:ERROR_TEXT]
     if isinstance(message, SensorReport | VelocityCommand):
         return struct.pack(message.FORMAT, *message.pack_fields())
     if isinstance(message, Capabilities):
         m = message
-        return struct.pack(m.FORMAT, m.version, m.axes, m.watchdog_ms, m.max_speed, m.force_range)
+        return struct.pack(
+            m.FORMAT, m.version, m.axes, m.watchdog_ms, m.report_period_us, m.loop_rate_hz,
+            m.max_speed, m.encoder_resolution, m.force_range, m.force_unit, m.force_sign,
+            m.boot_id,
+        )  # fmt: skip
     if isinstance(message, Hello):
-        return struct.pack(message.FORMAT, message.version)
+        return struct.pack(message.FORMAT, message.version, message.dt_us, message.heartbeat_ms)
     if isinstance(message, Stop):
-        return struct.pack(message.FORMAT, message.emergency)
+        return struct.pack(message.FORMAT, message.mode)
     return struct.pack(message.FORMAT, message.time_us)
+
+
+def encode_body(body: bytes) -> bytes:
+    """Any header and payload bytes as one COBS frame with CRC and delimiter (for tests and the
+    conformance tool, which send frames no encoder would make)."""
+    encoded: bytes = cobs.encode(body + _CRC.pack(crc16(body)))
+    return encoded + DELIMITER
 
 
 def encode_frame(message: Frame, seq: int, version: int = LINK_VERSION) -> bytes:
     """The message as one COBS frame with its trailing delimiter, ready to write; ``version``
-    is for emulating firmware of another link version."""
-    body = _HEADER.pack(version, message.TYPE, seq & 0xFFFF) + _payload(message)
-    encoded: bytes = cobs.encode(body + _CRC.pack(crc16(body)))
-    return encoded + DELIMITER
+    is for emulating an end of another link version."""
+    return encode_body(_HEADER.pack(version, message.TYPE, seq & 0xFFFF) + _payload(message))
+
+
+def asked_version(frame: bytes) -> int | None:
+    """The version a Hello asks for, from any intact frame of type 0x01 with a payload
+    (without delimiter), whatever its header version and length (H3); None for anything else."""
+    try:
+        raw: bytes = cobs.decode(frame)
+    except cobs.DecodeError:
+        return None
+    if len(raw) <= _HEADER.size + _CRC.size or crc16(raw[:-2]) != _CRC.unpack(raw[-2:])[0]:
+        return None
+    return raw[_HEADER.size] if raw[1] == Hello.TYPE else None
 
 
 def decode_frame(frame: bytes) -> tuple[int, Frame]:
@@ -219,8 +293,8 @@ def decode_frame(frame: bytes) -> tuple[int, Frame]:
 def _unpack(kind: type[Frame], payload: bytes) -> Frame:
     size = struct.calcsize(kind.FORMAT)
     if kind is ErrorReport:
-        if len(payload) < size:
-            raise FrameError("ErrorReport without a code")
+        if len(payload) < size or len(payload) > size + ERROR_TEXT:
+            raise FrameError(f"ErrorReport payload of {len(payload)} bytes")
         text = payload[size:].decode("utf-8", errors="replace")
         return ErrorReport(payload[0], text)
     if len(payload) != size:
@@ -236,19 +310,36 @@ def _unpack(kind: type[Frame], payload: bytes) -> Frame:
 class FrameSplitter:
     """Cuts a byte stream into frames at each delimiter; feed it whatever the port returned.
 
-    Stateful but pure (no I/O). Over-long garbage between delimiters is discarded and counted.
+    Stateful but pure (no I/O). ``leading_partial``: the bytes before the first delimiter are
+    the tail of a frame sent before the port was opened, and are discarded uncounted (F4). A
+    run of more than MAX_ENCODED bytes without a delimiter is discarded up to the next one and
+    counted in ``overflows`` (F3).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, leading_partial: bool = False) -> None:
         self._buffer = bytearray()
+        self._skipping = leading_partial
+        self._overflowed = False
         self.overflows = 0
+        self.partial = 0
+        """Bytes discarded as a leading partial frame."""
 
     def feed(self, data: bytes) -> list[bytes]:
         """The complete frames ``data`` finishes (without delimiters), in order."""
         self._buffer += data
         *frames, rest = bytes(self._buffer).split(DELIMITER)
         self._buffer = bytearray(rest)
-        if len(self._buffer) > 2 * MAX_FRAME:
+        if frames and self._skipping:
+            self._skipping = False
+            self.partial += len(frames.pop(0))
+        if frames and self._overflowed:
+            self._overflowed = False
+            frames.pop(0)
+        if len(self._buffer) > MAX_ENCODED:
             self._buffer.clear()
-            self.overflows += 1
-        return [frame for frame in frames if frame]
+            if not self._overflowed and not self._skipping:
+                self.overflows += 1
+            self._overflowed = not self._skipping
+        kept = [frame for frame in frames if len(frame) <= MAX_ENCODED]
+        self.overflows += len(frames) - len(kept)
+        return [frame for frame in kept if frame]

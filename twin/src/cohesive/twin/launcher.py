@@ -33,6 +33,7 @@ from cohesive.agent.presence import LOOKUP_TIMEOUT, present, who
 from cohesive.agent.process import lifeline_popen
 from cohesive.agent.scheduling import rt_priority_argv, rt_priority_for_new_threads
 from cohesive.agent.validation import STOPPED
+from cohesive.cli import EXIT_USER_ERROR
 from cohesive.protocols import keys
 from cohesive.protocols.errors import UserError
 from cohesive.protocols.messages import (
@@ -74,6 +75,11 @@ VERDICT_WAIT = 1.0
 
 class LaunchError(RuntimeError):
     """The trial failed; the message says which robot or process and why."""
+
+
+class RefusedError(LaunchError):
+    """An agent refused the trial (it exited with code 2: its port, or its robot's firmware
+    does not fit); the message is its own line."""
 
 
 class TrialStoppedError(LaunchError):
@@ -392,8 +398,27 @@ class Launcher:
 
     # --- the trial ----------------------------------------------------------------------
 
+    def _agent_said(self, timeout: float) -> LaunchError | None:
+        """The error of an agent that ended itself saying why (its firmware does not fit: a
+        RefusedError; its microcontroller restarted mid-trial), waiting up to ``timeout`` s for
+        one that is leaving; None if none. It says why the robot left, which the twin cannot."""
+        deadline = time.monotonic() + timeout
+        agents = [c for c in self.children if c.name in self.plan.agents]
+        while True:
+            for child in agents:
+                code = child.process.poll()
+                if code and (said := child.tail(1)).startswith("cohesive agent: error: "):
+                    line = f"robot {child.name}: its agent process exited (code {code}): {said}"
+                    return RefusedError(line) if code == EXIT_USER_ERROR else LaunchError(line)
+            with self.observed.lock:
+                leaving = any(rid in self.observed.lost for rid in self.plan.agents)
+            if not leaving or time.monotonic() >= deadline:
+                return None
+            time.sleep(0.02)  # polling the exit, bounded by the deadline
+
     def _check_children(self) -> None:
-        """LaunchError when an agent died or vanished; the twin's own verdict is preferred."""
+        """LaunchError when an agent died or vanished; an agent's own refusal is preferred,
+        then the twin's verdict."""
         problem = ""
         for child in self.children:
             code = child.process.poll()
@@ -410,6 +435,8 @@ class Launcher:
         if lost and not problem:
             problem = f"robot {lost[0]} left the trial (its agent is gone)"
         if problem:
+            if own := self._agent_said(VERDICT_WAIT):
+                raise own
             raise LaunchError(self._twin_verdict(VERDICT_WAIT) or problem)
 
     def _twin_verdict(self, timeout: float) -> str:
@@ -550,7 +577,7 @@ class Launcher:
             if status == "":
                 break
             if status:
-                raise LaunchError(status)
+                raise self._agent_said(VERDICT_WAIT) or LaunchError(status)
             self._check_children()
             if time.monotonic() >= next_report:
                 with self.observed.lock:

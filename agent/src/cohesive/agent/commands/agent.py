@@ -15,6 +15,15 @@ limit, envelope) come from that file. It waits as long as it takes for its fleet
 for systemd (Type=notify) it says READY=1 and pings the watchdog from its loop. A second agent
 for a robot already on the fleet is refused, naming the first.
 
+With --driver serial the microcontroller is handshaken, checked and tared before the agent
+joins the network: firmware that does not fit the trial (docs/serial-protocol.md, rule C3: its
+axes, report period, loop rate, watchdog, speed limit or force range) is refused in one line
+naming the robot, the field, its value and what the trial needs. A microcontroller that
+restarts during the trial ends it (rule R2): its position reference is lost.
+
+exit codes: 0 stopped (SIGTERM, SIGINT); 1 the microcontroller restarted during the trial; 2 a
+mistake in a flag or file, or a port or firmware that does not fit the trial.
+
 examples:
   cohesive agent --config /etc/cohesive/r1.toml
   cohesive agent scenarios/paper.toml --robot r1
@@ -35,8 +44,14 @@ from cohesive.cli.flags import add_trial_arguments
 from cohesive.protocols.session import add_network_arguments
 
 if TYPE_CHECKING:
+    from collections import Counter
+
+    from cohesive.agent.clock import Clock
     from cohesive.agent.presence import Presence
+    from cohesive.agent.serial_driver import SerialDriver
     from cohesive.agent.service import Notifier
+    from cohesive.protocols.scenario import Scenario
+    from cohesive.protocols.serial_link import Capabilities
 
 SENSE_TIMEOUT = 0.5
 """A soft robot waits this fraction of δt for its force; a reading later than that is missed,
@@ -44,6 +59,8 @@ and the loop bridges a single miss with the last sample."""
 REPORT_TIMEOUT = 0.75
 """A hardware robot whose latest sensor report is older than this fraction of δt is stopped: the
 next update at the latest notices, within 2 δt of the last report."""
+EXIT_RESTARTED = 1
+"""The exit code of a one-trial agent whose microcontroller restarted during the trial."""
 RESIDENT_DT = 0.03
 """The δt [s] a resident hardware robot's report timeout is set for before any trial: the
 paper's."""
@@ -160,7 +177,7 @@ def _run_resident(args: argparse.Namespace) -> int:
     driver: Driver | None = None
     if config.driver == "serial":
         gain = config.force_sign * config.force_scale
-        link = LinkConfig(config.port, config.baud, gain, REPORT_TIMEOUT * RESIDENT_DT)
+        link = LinkConfig(config.port, config.baud, gain, REPORT_TIMEOUT * RESIDENT_DT, RESIDENT_DT)
         driver = SerialDriver(link, MonotonicClock(), dropped)
     ended = threading.Event()
     print(
@@ -211,7 +228,6 @@ def _run_scenario(args: argparse.Namespace) -> int:
     from cohesive.agent.presence import Presence, scenario_agent_info
     from cohesive.agent.scheduling import apply_rt_priority
     from cohesive.agent.sensing import QueriedForce
-    from cohesive.agent.serial_driver import LinkConfig, SerialDriver
     from cohesive.agent.service import Notifier
     from cohesive.agent.transport import ZenohTransport
     from cohesive.protocols.errors import UserError
@@ -237,17 +253,21 @@ def _run_scenario(args: argparse.Namespace) -> int:
     lockstep = args.clock == "lockstep"
     apply_rt_priority(args.rt_priority, lock_memory=True)
     box = open_black_box(args, args.robot, options.fleet, args.clock)
-    with open_session(options, "client") as session, box or contextlib.nullcontext():
-        clock = FakeClock() if lockstep else MonotonicClock()
+    clock = FakeClock() if lockstep else MonotonicClock()
+    dropped: Counter[str] = Counter()
+    restarts: list[str] = []
+    """Why the MCU restarted during the trial, if it did: the trial cannot go on."""
+    hardware = _connected_serial(args, scenario, clock, dropped) if serial else None
+    with (
+        contextlib.closing(hardware) if hardware else contextlib.nullcontext(),
+        open_session(options, "client") as session,
+        box or contextlib.nullcontext(),
+    ):
         held = HeldForce() if lockstep else None
         timeout = SENSE_TIMEOUT * scenario.dt
-        dropped: Counter[str] = Counter()
         driver: Driver
-        if serial:
-            robot = next(r for r in scenario.robots if r.id == args.robot)
-            gain = robot.force_sign * robot.force_scale
-            config = LinkConfig(args.port, args.baud, gain, REPORT_TIMEOUT * scenario.dt)
-            driver = SerialDriver(config, clock, dropped)
+        if hardware is not None:
+            driver = hardware
             if args.coupling:
                 coupling = QueriedForce(
                     session, options.fleet, args.robot, timeout, dropped, "coupling"
@@ -276,6 +296,13 @@ def _run_scenario(args: argparse.Namespace) -> int:
             )
             loop.timing = box.timing if box else None
             loop.opened = not args.opening_goal
+            if hardware is not None:
+
+                def restarted(why: str) -> None:
+                    restarts.append(why)
+                    loop.stop()
+
+                hardware.on_restart = restarted
             describe = scenario_agent_info(loop, args.driver, args.port or "")
             with Presence(session, options.fleet, args.robot, describe) as presence:
                 _present_and_run(
@@ -288,7 +315,36 @@ def _run_scenario(args: argparse.Namespace) -> int:
                     loop.stop,
                     loop.run_lockstep if lockstep else loop.run_realtime,
                 )
+    if restarts:
+        print(
+            f"cohesive agent: error: robot {args.robot}: {restarts[0]} during the trial: its "
+            "position reference is lost, so the trial ended; start it again",
+            file=sys.stderr,
+        )
+        return EXIT_RESTARTED
     return 0
+
+
+def _connected_serial(
+    args: argparse.Namespace, scenario: Scenario, clock: Clock, dropped: Counter[str]
+) -> SerialDriver:
+    """The robot's microcontroller, handshaken, checked against the trial (rule C3 of
+    docs/serial-protocol.md) and tared, before any network: SerialLinkError, one line, when it
+    does not answer or does not fit."""
+    from cohesive.agent.fit import fit_problem, trial_needs
+    from cohesive.agent.serial_driver import LinkConfig, SerialDriver
+
+    robot = next(r for r in scenario.robots if r.id == args.robot)
+    gain = robot.force_sign * robot.force_scale
+    config = LinkConfig(args.port, args.baud, gain, REPORT_TIMEOUT * scenario.dt, scenario.dt)
+    needs = trial_needs(scenario, robot.id)
+
+    def fit(capabilities: Capabilities) -> str:
+        return fit_problem(robot.id, capabilities, needs, robot.force_sign, robot.force_scale)
+
+    driver = SerialDriver(config, clock, dropped, fit)
+    driver.connect()
+    return driver
 
 
 def _present_and_run(

@@ -20,7 +20,9 @@ A goal sent (cohesive goal) before the trial's own goal is out is refused: "tria
 yet". cohesive stop ends the trial early: up says so and prints the metrics of the steps done.
 
 exit codes: 0 the trial ran to its end; 1 it failed (the line names the robot or process and
-why); 2 a mistake in a flag or file; 4 stopped early by cohesive stop; 130 interrupted (Ctrl-C).
+why); 2 a mistake in a flag or file, or a robot whose agent refused the trial (its port, or its
+firmware does not fit: the agent's own line says which field and what the trial needs); 4
+stopped early by cohesive stop; 130 interrupted (Ctrl-C).
 
 examples:
   cohesive up scenarios/paper.toml --clock lockstep --json
@@ -247,7 +249,8 @@ def _hardware(args: argparse.Namespace, scenario: Scenario) -> tuple[dict[str, s
 
 def _trial(launcher: Launcher, args: argparse.Namespace, out: TextIO, tty: bool) -> int:
     """Run the trial and print its metrics; the exit code (EXIT_FAILED after saying why)."""
-    from cohesive.twin.launcher import LaunchError, TrialStoppedError
+    from cohesive.cli import EXIT_USER_ERROR
+    from cohesive.twin.launcher import LaunchError, RefusedError, TrialStoppedError
 
     stopped: TrialStoppedError | None = None
     try:
@@ -258,7 +261,7 @@ def _trial(launcher: Launcher, args: argparse.Namespace, out: TextIO, tty: bool)
         if tty:
             print(file=sys.stderr)
         print(f"cohesive up: error: {exc}", file=sys.stderr)
-        return EXIT_FAILED
+        return EXIT_USER_ERROR if isinstance(exc, RefusedError) else EXIT_FAILED
     finally:
         launcher.close()
         if launcher.recorder_summary():

@@ -2,18 +2,23 @@
 
 One thread runs the loop at ``loop_rate`` on absolute deadlines. Between ticks it waits on the
 ptys with ``select`` and hands each command to the firmware stamped with its arrival time, so a
-command's ramp starts when it arrived, not at the next tick. After a stall longer than
-``MAX_CATCH_UP`` (the process was stopped) the physics skips ahead instead of racing; the MCUs'
-clocks, like real ones, keep counting through it.
+command's ramp starts when it arrived, not at the next tick. Each step's sample is stamped with
+the MCU clock at the step's due time, which is when its physics is, even when the step runs
+late. After a stall longer than ``MAX_CATCH_UP`` (the process was stopped) the physics skips
+ahead instead of racing; the MCUs' clocks, like real ones, keep counting through it.
 
 Each time a robot's watchdog stops it (it tripped, and the robot slowed below
 ``STOPPED_SPEED``) its ``RobotStatus`` goes to ``watchdog_stops``; ``wait_stopped`` waits for
-every robot to be so, as when its agent died. ``restart`` restarts one robot's MCU.
+every robot to be so, as when its agent died. ``restart`` restarts one robot's MCU, and the
+rig's firmware variant (``[firmware] restart_after``) has each one restart by itself once. The
+folder of port links holds EMULATOR_MARKER while the emulator runs.
 """
 
 from __future__ import annotations
 
+import contextlib
 import queue
+import random
 import select
 import threading
 import time
@@ -23,9 +28,8 @@ from pathlib import Path
 import numpy as np
 import scipy.sparse as sp
 
-from cohesive.protocols.hardware import Hardware, Rig
+from cohesive.protocols.hardware import EMULATOR_MARKER, FirmwareVariant, Hardware, Rig
 from cohesive.protocols.scenario import Scenario
-from cohesive.protocols.serial_link import LINK_VERSION
 from cohesive.twin.emulation.firmware import Firmware
 from cohesive.twin.emulation.physics import RigPhysics
 from cohesive.twin.emulation.ptys import RobotPty
@@ -96,8 +100,8 @@ class RobotStatus:
 
 class Emulator:
     """The listed robots of ``scenario`` on ptys linked under ``links``. ``start`` runs the
-    loop on its own thread; ``close`` stops it and removes the ptys. ``link_version`` is the
-    link version the firmware speaks (another one emulates incompatible firmware)."""
+    loop on its own thread; ``close`` stops it and removes the ptys. The rig's ``[firmware]``
+    variant is every robot's firmware."""
 
     def __init__(
         self,
@@ -106,16 +110,22 @@ class Emulator:
         links: Path,
         rig: Rig | None = None,
         seed: int | None = None,
-        link_version: int = LINK_VERSION,
     ) -> None:
         hardware: Hardware = rig.hardware if rig and rig.hardware else scenario.hardware
         self.robots = robots
         self.physics = RigPhysics(hardware, rig_laplacian(scenario, robots, rig), seed)
         config = {robot.id: robot for robot in scenario.robots}
         self._gains = [config[rid].force_sign * config[rid].force_scale for rid in robots]
-        self._link_version = link_version
+        self.variant = rig.firmware if rig else FirmwareVariant()
+        self._boot = random.SystemRandom().getrandbits(32)
+        """The boot id before the next MCU's power-up (each power-up takes the next one); not
+        from ``seed``: two emulators with one seed are still two MCUs."""
         self.firmware = [self._firmware(k) for k in range(len(robots))]
+        self._restarted = [False] * len(robots)
+        """Whether each robot's variant restart (restart_after) happened."""
         links.mkdir(parents=True, exist_ok=True)
+        self._marker = links / EMULATOR_MARKER
+        self._marker.write_text("ports of cohesive emulate\n", encoding="utf-8")
         self.ptys = [RobotPty(links / rid) for rid in robots]
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="emulator", daemon=True)
@@ -134,7 +144,8 @@ class Emulator:
         reader may put None to end its own reading."""
 
     def _firmware(self, index: int) -> Firmware:
-        return Firmware(index, self.physics, self._gains[index], self._link_version)
+        self._boot = (self._boot + 1) % (1 << 32) or 1
+        return Firmware(index, self.physics, self._gains[index], self.variant, self._boot)
 
     @property
     def ports(self) -> dict[str, Path]:
@@ -153,11 +164,21 @@ class Emulator:
         self._restarts.put(self.robots.index(robot))
 
     def _restart_pending(self) -> None:
+        if after := self.variant.restart_after:
+            for k, firmware in enumerate(self.firmware):
+                began = firmware.first_command_at
+                if (
+                    not self._restarted[k]
+                    and began is not None
+                    and self.physics.time >= began + after
+                ):
+                    self._restarted[k] = True
+                    self._restarts.put(k)
         while not self._restarts.empty():
             k = self._restarts.get()
             self.physics.hold(k, self.physics.time)
             self.firmware[k] = self._firmware(k)
-            self._powered[k] = time.monotonic()
+            self._powered[k] = self._start + self.physics.time  # its clock counts from 0
 
     def _write(self, pty: RobotPty, data: bytes) -> None:
         if data and not pty.write(data):
@@ -180,9 +201,9 @@ class Emulator:
         encoder = self.physics.encoder()
         load_cell = self.physics.load_cell()
         t = self.physics.time
-        now = time.monotonic()
+        due = self._start + t  # when this step is due: its sample's true time, late or not
         for k, (pty, firmware) in enumerate(zip(self.ptys, self.firmware, strict=True)):
-            clock_us = round((now - self._powered[k]) * 1e6)
+            clock_us = round((due - self._powered[k]) * 1e6)
             self._write(pty, firmware.tick(t, clock_us, encoder[k], load_cell[k]))
         self._note_watchdog_stops()
 
@@ -256,6 +277,8 @@ class Emulator:
             self._thread.join()
         for pty in self.ptys:
             pty.close()
+        with contextlib.suppress(FileNotFoundError):
+            self._marker.unlink()
 
     def __enter__(self) -> Emulator:
         self.start()

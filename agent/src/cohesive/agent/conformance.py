@@ -1,0 +1,683 @@
+"""The conformance checks of docs/serial-protocol.md: a raw host that drives whatever is on a
+port through every numbered rule that binds the MCU, and says for each what it saw.
+
+``Probe`` owns the port on the caller's thread (no threads of its own): it sends frames, and
+collects what comes back with each frame's receipt time on the monotonic clock. ``CHECKS`` run
+in order on one probe, each a function returning its ``Outcome``s; a check that finds the MCU
+silent ends the run. The robot moves by at most ``TRAVEL`` per check at ``TEST_SPEED`` (the speed
+clamp's check moves 1 mm at the robot's own limit) and is driven back after each move. SI units.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import math
+import os
+import struct
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+import serial
+
+from cohesive.protocols.serial_link import (
+    DELIMITER,
+    LINK_VERSION,
+    Axes,
+    Capabilities,
+    ErrorCode,
+    ErrorReport,
+    ForceUnit,
+    Frame,
+    FrameError,
+    FrameSplitter,
+    Heartbeat,
+    Hello,
+    LinkVersionError,
+    SensorReport,
+    Status,
+    Stop,
+    VelocityCommand,
+    decode_frame,
+    encode_body,
+    encode_frame,
+)
+
+TEST_SPEED = 0.005
+"""Speed of the checks' moves [m/s] (lower when the robot's limit is)."""
+TRAVEL = 0.002
+"""Longest move of one check [m]; each check drives the robot back."""
+SETTLE = 0.3
+"""Seconds a move is given to land after its command ends."""
+ANSWER = 0.1
+"""Seconds an answer may take (H2)."""
+ERROR_QUIET = 1.05
+"""Seconds to wait for an Error code's once-a-second limit to pass (E1)."""
+
+
+class SilentError(Exception):
+    """The MCU sent nothing usable: the remaining checks cannot run."""
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """One rule's verdict: ``passed`` True, False, or None when it could not be exercised."""
+
+    rule: str
+    title: str
+    passed: bool | None
+    seen: str
+
+
+@dataclass(frozen=True)
+class Received:
+    """One frame from the MCU."""
+
+    time: float
+    """Receipt [s; host monotonic clock]."""
+    seq: int
+    message: Frame
+
+
+@dataclass
+class Probe:
+    """A host for the checks on ``port``: frames out, frames in with their receipt times."""
+
+    port: serial.Serial
+    splitter: FrameSplitter = field(default_factory=lambda: FrameSplitter(leading_partial=True))
+    seq: int = 0
+    sent_at: float = -math.inf
+    feeding: float = 0.0
+    """While > 0, ``collect`` sends a Heartbeat whenever nothing went out for this long [s]."""
+    bad: int = 0
+    """Frames from the MCU that failed to decode."""
+    foreign: list[int] = field(default_factory=list)
+    """Header versions of intact frames of another version."""
+    frames: list[Received] = field(default_factory=list)
+    """Every frame received, in order."""
+
+    def write(self, data: bytes) -> None:
+        self.port.write(data)
+        self.port.flush()
+        self.sent_at = time.monotonic()
+
+    def send(self, message: Frame, version: int = LINK_VERSION) -> None:
+        self.write(encode_frame(message, self.seq, version))
+        self.seq = (self.seq + 1) & 0xFFFF
+
+    def send_body(self, body: bytes) -> None:
+        """Header and payload as given, framed with a correct CRC."""
+        self.write(encode_body(body))
+        self.seq = (self.seq + 1) & 0xFFFF
+
+    def collect(self, seconds: float) -> list[Received]:
+        """What arrives within ``seconds``, feeding the watchdog when ``feeding``."""
+        deadline = time.monotonic() + seconds
+        got: list[Received] = []
+        while (now := time.monotonic()) < deadline:
+            if self.feeding and now - self.sent_at >= self.feeding:
+                self.send(Heartbeat(round(now * 1e6) % (1 << 32)))
+            data = self.port.read(max(1, self.port.in_waiting))
+            receipt = time.monotonic()
+            for raw in self.splitter.feed(data):
+                try:
+                    seq, message = decode_frame(raw)
+                except LinkVersionError as exc:
+                    self.foreign.append(exc.version)
+                    continue
+                except FrameError:
+                    self.bad += 1
+                    continue
+                got.append(Received(receipt, seq, message))
+        self.frames += got
+        return got
+
+    def until(self, seconds: float, done: Callable[[Received], bool]) -> Received | None:
+        """The first frame within ``seconds`` for which ``done`` holds."""
+        deadline = time.monotonic() + seconds
+        while (left := deadline - time.monotonic()) > 0:
+            for item in self.collect(min(left, 0.01)):
+                if done(item):
+                    return item
+        return None
+
+    def reports(self, seconds: float) -> list[SensorReport]:
+        return [r.message for r in self.collect(seconds) if isinstance(r.message, SensorReport)]
+
+    def report(self) -> SensorReport:
+        """The next report; SilentError when none comes within a second."""
+        got = self.until(1.0, lambda r: isinstance(r.message, SensorReport))
+        if got is None or not isinstance(got.message, SensorReport):
+            raise SilentError("no sensor report within 1 s")
+        return got.message
+
+    def hello(self) -> Capabilities | None:
+        self.send(Hello())
+        got = self.until(ANSWER, lambda r: isinstance(r.message, Capabilities))
+        return got.message if got is not None and isinstance(got.message, Capabilities) else None
+
+
+@dataclass
+class Run:
+    """The state the checks share: the probe, the Capabilities and the axis moved along."""
+
+    probe: Probe
+    capabilities: Capabilities
+    axis: int
+    """Index of the axis the checks move along (the mask's first)."""
+    speed: float
+    """The checks' speed [m/s]."""
+
+    @property
+    def count(self) -> float:
+        """One encoder count [m]."""
+        return float(self.capabilities.encoder_resolution)
+
+    def position(self) -> float:
+        """Where the robot is along the axis now [m], from the next report."""
+        return float(self.probe.report().position[self.axis])
+
+    def velocity(self, speed: float) -> tuple[float, float, float]:
+        vector = [0.0, 0.0, 0.0]
+        vector[self.axis] = speed
+        return (vector[0], vector[1], vector[2])
+
+    def command(self, speed: float, seconds: float) -> None:
+        self.probe.send(VelocityCommand(self.velocity(speed), round(seconds * 1e6)))
+
+    def settled(self, seconds: float = SETTLE) -> float:
+        """Where the robot is once ``seconds`` have passed (watchdog fed) [m]."""
+        self.probe.collect(seconds)
+        return self.position()
+
+    def back_to(self, where: float) -> None:
+        """Drive the robot back to ``where`` along the axis at the checks' speed."""
+        off = where - self.position()
+        if abs(off) > 2 * self.count:
+            self.command(math.copysign(self.speed, off), abs(off) / self.speed)
+            self.settled(abs(off) / self.speed + SETTLE)
+
+    def landed(self, start: float, expected: float, left: float = 0.0) -> tuple[bool, float]:
+        """Whether the move from ``start``, whose command has ``left`` seconds to run, came to
+        ``expected`` [m] within 3 counts or 15 %."""
+        moved = self.settled(left + SETTLE) - start
+        return abs(moved - expected) <= max(3 * self.count, 0.15 * abs(expected)), moved
+
+
+Check = Callable[[Run], Iterator[Outcome]]
+
+
+def _mm(metres: float) -> str:
+    return f"{1e3 * metres:.3f} mm"
+
+
+def _codes(received: list[Received]) -> list[int]:
+    """The codes of the Errors among ``received``."""
+    return [r.message.code for r in received if isinstance(r.message, ErrorReport)]
+
+
+def _bits(status: int) -> str:
+    return f"0b{status:07b}"
+
+
+def check_capabilities(run: Run) -> Iterator[Outcome]:
+    c = run.capabilities
+    numbers = {
+        "watchdog": c.watchdog_ms,
+        "report_period": c.report_period_us,
+        "loop_rate": c.loop_rate_hz,
+        "max_speed": c.max_speed,
+        "encoder_resolution": c.encoder_resolution,
+        "force_range": c.force_range,
+    }
+    wrong = [k for k, v in numbers.items() if not (math.isfinite(v) and v > 0)]
+    wrong += ["axes"] if not 0 < c.axes <= Axes.ALL else []
+    wrong += ["force_unit"] if c.force_unit not in (ForceUnit.NEWTON, ForceUnit.RAW) else []
+    wrong += ["force_sign"] if c.force_sign not in (-1, 0, 1) else []
+    wrong += ["boot_id"] if c.boot_id == 0 else []
+    yield Outcome("C1", "Capabilities are complete and valid", not wrong, f"{c}; wrong: {wrong}")
+    again = run.probe.hello()
+    same = again is not None and again.boot_id == c.boot_id
+    seen = "no answer" if again is None else f"{c.boot_id:#x} then {again.boot_id:#x}"
+    yield Outcome("C2", "the boot id is non-zero and holds within a power-up", same, seen)
+
+
+def check_versions(run: Run) -> Iterator[Outcome]:
+    probe = run.probe
+    cases = (
+        ("a version-1 Hello", bytes([1, Hello.TYPE, 0, 0, 1])),
+        ("a version-9 Hello of 9 bytes", bytes([9, Hello.TYPE, 0, 0, 9, 1, 2, 3, 4])),
+    )
+    for what, body in cases:
+        probe.send_body(body)
+        got = probe.collect(ANSWER)
+        errors = [r.message for r in got if isinstance(r.message, ErrorReport)]
+        capabilities = [r for r in got if isinstance(r.message, Capabilities)]
+        right = [e for e in errors if e.code == ErrorCode.UNSUPPORTED_VERSION]
+        passed = bool(right) and right[0].text == f"speaks {LINK_VERSION}" and not capabilities
+        seen = f"answers {[(e.code, e.text) for e in errors]}, Capabilities {len(capabilities)}"
+        yield Outcome("H3", f"{what} is answered with Error 2 in a version-2 frame", passed, seen)
+
+
+def check_sequence(run: Run) -> Iterator[Outcome]:
+    probe = run.probe
+    answered = []
+    for seq in (probe.seq + 1000, probe.seq + 1000, 7):  # a gap, a repeat, a jump back
+        probe.seq = seq
+        answered.append(probe.hello() is not None)
+    yield Outcome(
+        "Q2",
+        "a Hello after a gap, a repeat or a jump of sequence numbers is answered",
+        all(answered),
+        f"answered {answered}",
+    )
+
+
+def check_reports(run: Run) -> Iterator[Outcome]:
+    c = run.capabilities
+    got = [r for r in run.probe.collect(1.0) if isinstance(r.message, SensorReport)]
+    if len(got) < 3:
+        raise SilentError(f"{len(got)} sensor reports in 1 s")
+    reports = [r.message for r in got if isinstance(r.message, SensorReport)]
+    times = np.array([r.mcu_time_us for r in reports], dtype=np.int64)
+    steps = np.diff(times) % (1 << 32)
+    period = c.report_period_us
+    allowed = 1.1 * period + 2e6 / c.loop_rate_hz
+    yield Outcome(
+        "S1",
+        "reports come at least every report period",
+        bool(steps.max() <= allowed),
+        f"{len(got)} reports in 1 s; longest MCU-time gap {steps.max()} µs, allowed {allowed:.0f}",
+    )
+    mcu = np.cumsum(np.concatenate([[0], steps])) * 1e-6
+    host = np.array([r.time for r in got])
+    rate = float(np.polyfit(host - host[0], mcu, 1)[0])
+    yield Outcome(
+        "S2",
+        "the MCU time rises and runs at real time within 1 %",
+        bool(np.all(steps > 0) and abs(rate - 1.0) <= 0.01),
+        f"MCU seconds per host second {rate:.4f}",
+    )
+    positions = np.array([r.position for r in reports])
+    forces = np.array([r.force for r in reports])
+    counts = positions / c.encoder_resolution
+    off = float(np.abs(counts - np.round(counts)).max())
+    absent = np.array([not c.axes & (1 << k) for k in range(3)])
+    nonzero = bool(np.any(positions[:, absent]) or np.any(forces[:, absent]))
+    yield Outcome(
+        "S3",
+        "positions are whole encoder counts; absent axes read 0",
+        off <= 0.01 and not nonzero,
+        f"largest fraction of a count {off:.4f}; absent axes non-zero: {nonzero}",
+    )
+    statuses = {r.status for r in reports}
+    reserved = [s for s in statuses if s & ~Status.DEFINED]
+    saturated = [
+        r
+        for r in reports
+        if bool((np.abs(r.force) >= c.force_range).any()) != bool(r.status & Status.FORCE_SATURATED)
+    ]
+    yield Outcome(
+        "S4",
+        "bit 6 is set exactly when a force reads ±force_range",
+        not saturated,
+        f"{len(saturated)} reports disagree",
+    )
+    bits = Status.MOTORS_ENABLED | Status.WATCHDOG_TRIPPED
+    expected = all(s & bits == bits and not s & Status.NO_HELLO for s in statuses)
+    yield Outcome(
+        "S5",
+        "after Hello: motors enabled, watchdog not armed, no bit 5, reserved bits 0",
+        expected and not reserved,
+        f"statuses {sorted(_bits(s) for s in statuses)}",
+    )
+    seqs = [r.seq for r in got]
+    gaps = [(b - a) % (1 << 16) for a, b in itertools.pairwise(seqs)]
+    yield Outcome(
+        "Q1",
+        "the MCU's sequence numbers rise by 1 per frame",
+        all(g == 1 for g in gaps),
+        f"steps {sorted(set(gaps))}",
+    )
+
+
+def check_watchdog(run: Run) -> Iterator[Outcome]:
+    c, probe = run.capabilities, run.probe
+    watchdog = c.watchdog_ms * 1e-3
+    probe.feeding = 0.0
+    statuses = [r.status for r in probe.reports(1.5 * watchdog)]
+    unarmed = all(s & Status.WATCHDOG_TRIPPED for s in statuses)
+    yield Outcome(
+        "W1",
+        "the handshake does not arm the watchdog",
+        bool(statuses) and unarmed,
+        f"bit 2 through {1.5 * watchdog * 1e3:.0f} ms after Hello: {unarmed}",
+    )
+    start = run.position()
+    run.command(0.0, 0.0)
+    probe.feeding = watchdog / 3
+    armed = [r.status for r in probe.reports(3 * watchdog)][2:]
+    fed = bool(armed) and not any(s & Status.WATCHDOG_TRIPPED for s in armed)
+    yield Outcome(
+        "W1",
+        "a command (of duration 0) arms the watchdog, and the robot holds",
+        fed and abs(run.position() - start) <= 2 * run.count,
+        f"armed {fed}, moved {_mm(run.position() - start)}",
+    )
+    yield Outcome(
+        "W4",
+        "heartbeats every third of the watchdog keep it armed",
+        fed,
+        f"{len(armed)} reports over {3 * watchdog * 1e3:.0f} ms, bit 2 clear in all: {fed}",
+    )
+    probe.feeding = 0.0
+    quiet = time.monotonic()
+    got = probe.until(
+        watchdog + 0.2,
+        lambda r: (
+            isinstance(r.message, SensorReport) and bool(r.message.status & Status.WATCHDOG_TRIPPED)
+        ),
+    )
+    late = (got.time - quiet) if got else math.inf
+    allowed = watchdog + 2 * c.report_period_us * 1e-6 + 0.02
+    probe.send(Heartbeat(0))
+    after = probe.reports(0.05)
+    cleared = any(not r.status & Status.WATCHDOG_TRIPPED for r in after)
+    yield Outcome(
+        "W2",
+        "silence trips the watchdog within its period; a Heartbeat does not clear it",
+        late <= allowed and not cleared and bool(after),
+        f"bit 2 after {late * 1e3:.0f} ms (allowed {allowed * 1e3:.0f}); cleared by Heartbeat: "
+        f"{cleared}",
+    )
+    run.command(0.0, 0.0)
+    probe.feeding = watchdog / 3
+    probe.collect(0.05)
+
+
+def check_moves(run: Run) -> Iterator[Outcome]:
+    v, length = run.speed, TRAVEL / run.speed
+    start = run.position()
+    run.command(v, length)
+    passed, moved = run.landed(start, v * length, length)
+    yield Outcome(
+        "V1",
+        f"a command lands at velocity × duration ({_mm(v * length)})",
+        passed,
+        f"moved {_mm(moved)}",
+    )
+    run.back_to(start)
+    start = run.position()
+    run.command(v, length)
+    run.probe.collect(length / 4)
+    run.command(v, length / 4)
+    passed, moved = run.landed(start, v * length / 2)
+    yield Outcome(
+        "V2",
+        "a command replaces the one under way, from where its reference is",
+        passed,
+        f"moved {_mm(moved)}, expected {_mm(v * length / 2)} (ignored: {_mm(v * length)}, "
+        f"queued: {_mm(1.25 * v * length)})",
+    )
+    run.back_to(start)
+    start = run.position()
+    run.command(v, length)
+    run.probe.collect(length / 4)
+    run.command(v, 0.0)
+    passed, moved = run.landed(start, v * length / 4)
+    yield Outcome(
+        "V3",
+        "a command of duration 0 stops a move where its reference is",
+        passed,
+        f"moved {_mm(moved)}, expected {_mm(v * length / 4)}",
+    )
+    run.back_to(start)
+
+
+def check_refusals(run: Run) -> Iterator[Outcome]:
+    probe, start = run.probe, run.position()
+    probe.collect(ERROR_QUIET)
+    for what, value in (("NaN", math.nan), ("infinity", math.inf)):
+        velocity = [0.0, 0.0, 0.0]
+        velocity[run.axis] = value
+        probe.send(VelocityCommand((velocity[0], velocity[1], velocity[2]), 200_000))
+        got = probe.collect(SETTLE)
+        errors = _codes(got)
+        moved = run.position() - start
+        refused = abs(moved) <= 2 * run.count
+        if value != value:  # the first: its Error is due (E1)
+            refused = refused and ErrorCode.COMMAND_REFUSED in errors
+        yield Outcome(
+            "V4",
+            f"a command with {what} is refused and does not move the robot",
+            refused,
+            f"errors {errors}, moved {_mm(moved)}",
+        )
+    run.command(0.0, 0.0)
+
+
+def check_clamp(run: Run) -> Iterator[Outcome]:
+    c, probe = run.capabilities, run.probe
+    limit = float(c.max_speed)
+    length = 0.001 / limit
+    start = run.position()
+    run.command(2 * limit, length)
+    statuses = [r.status for r in probe.reports(length)]
+    limited = any(s & Status.SPEED_LIMITED for s in statuses)
+    passed, moved = run.landed(start, limit * length)
+    yield Outcome(
+        "V5",
+        "a command above the limit runs at the limit, its duration kept, bit 3 set",
+        passed and limited,
+        f"moved {_mm(moved)}, expected {_mm(limit * length)}; bit 3 seen: {limited}",
+    )
+    run.back_to(start)
+    start = run.position()
+    exact = struct.unpack("<f", struct.pack("<f", limit))[0]
+    run.command(-exact, length)
+    statuses = [r.status for r in probe.reports(length)]
+    limited = any(s & Status.SPEED_LIMITED for s in statuses)
+    passed, moved = run.landed(start, -limit * length)
+    yield Outcome(
+        "V5",
+        "a command exactly at the limit runs unchanged, bit 3 clear",
+        passed and not limited,
+        f"moved {_mm(moved)}; bit 3 seen: {limited}",
+    )
+    run.back_to(start)
+    absent = [k for k in range(3) if not c.axes & (1 << k)]
+    if not absent:
+        yield Outcome("V6", "components on absent axes are ignored", True, "no absent axis")
+        velocity = [0.0, 0.0, 0.0]
+        for k in absent:
+            velocity[k] = run.speed
+        start = run.position()
+        probe.send(VelocityCommand((velocity[0], velocity[1], velocity[2]), 200_000))
+        passed, moved = run.landed(start, 0.0, 0.2)
+        yield Outcome("V6", "components on absent axes are ignored", passed, f"moved {_mm(moved)}")
+
+
+def check_stops(run: Run) -> Iterator[Outcome]:
+    probe, v, length = run.probe, run.speed, TRAVEL / run.speed
+    start = run.position()
+    run.command(v, length)
+    probe.collect(length / 4)
+    probe.send(Stop(Stop.HOLD))
+    passed, moved = run.landed(start, v * length / 4)
+    status = probe.report().status
+    powered = bool(status & Status.MOTORS_ENABLED) and not status & Status.ESTOP_LATCHED
+    yield Outcome(
+        "P1",
+        "Stop 0 holds where the reference is, motors powered",
+        passed and powered,
+        f"moved {_mm(moved)}, expected {_mm(v * length / 4)}; status {_bits(status)}",
+    )
+    run.back_to(start)
+    for mode, rule in ((Stop.EMERGENCY, "P2"), (7, "P3")):
+        start = run.position()
+        probe.send(Stop(mode))
+        probe.collect(0.05)
+        latched = probe.report().status
+        run.command(v, length)
+        errors = _codes(probe.collect(ANSWER))
+        passed, moved = run.landed(start, 0.0, length)
+        off = latched & Status.ESTOP_LATCHED and not latched & Status.MOTORS_ENABLED
+        again = probe.hello()
+        status = probe.report().status
+        yield Outcome(
+            rule,
+            f"Stop {mode} switches the motors off and latches",
+            bool(off),
+            f"status {_bits(latched)}",
+        )
+        yield Outcome(
+            "V7",
+            "a command during the latch is refused and does not move the robot",
+            passed and (mode != Stop.EMERGENCY or ErrorCode.COMMAND_REFUSED in errors),
+            f"errors {errors}, moved {_mm(moved)}",
+        )
+        held = run.settled() - start
+        rearmed = again is not None and not status & Status.ESTOP_LATCHED
+        yield Outcome(
+            "H5",
+            "a Hello clears the latch, powers the motors and holds",
+            rearmed and bool(status & Status.MOTORS_ENABLED) and abs(held) <= 2 * run.count,
+            f"after Hello {_bits(status)}, moved {_mm(held)}",
+        )
+    run.command(0.0, 0.0)
+
+
+def check_framing(run: Run) -> Iterator[Outcome]:
+    probe = run.probe
+    probe.collect(ERROR_QUIET)
+    garbage = os.urandom(12).replace(DELIMITER, b"\x01") + DELIMITER
+    for _ in range(5):
+        probe.write(garbage)
+    errors = _codes(probe.collect(0.5))
+    yield Outcome(
+        "F2",
+        "garbage is dropped and answered with Error 1",
+        ErrorCode.BAD_FRAME in errors,
+        f"errors {errors}",
+    )
+    yield Outcome(
+        "E1",
+        "five bad frames within a second get one Error 1",
+        errors.count(ErrorCode.BAD_FRAME) == 1,
+        f"Error 1 × {errors.count(ErrorCode.BAD_FRAME)}",
+    )
+    hello = encode_frame(Hello(), probe.seq)
+    header = struct.pack("<BBH", LINK_VERSION, Hello.TYPE, probe.seq)
+    cases = {
+        "F2 a Hello with a bad CRC": hello[:-2] + bytes([hello[-2] ^ 0x01 or 0x02]) + DELIMITER,
+        "F2 a truncated Hello": hello[:5] + DELIMITER,
+        "F2 a Hello one byte short": encode_body(header + struct.pack("<BI", LINK_VERSION, 30000)),
+        "F2 a frame of unknown type 0x55": encode_body(struct.pack("<BBH", LINK_VERSION, 0x55, 0)),
+        "F3 an overlong frame": bytes(range(1, 256)) * 2 + DELIMITER,
+        "F1 a partial frame then a lone delimiter": hello[:6] + DELIMITER + DELIMITER,
+    }
+    for what, data in cases.items():
+        rule, title = what.split(" ", 1)
+        probe.write(data)
+        answered = probe.until(ANSWER, lambda r: isinstance(r.message, Capabilities))
+        works = probe.hello() is not None
+        yield Outcome(
+            rule,
+            f"{title} is dropped, and the next Hello answered",
+            answered is None and works,
+            f"answered itself: {answered is not None}; next Hello answered: {works}",
+        )
+
+
+def check_reset(run: Run) -> Iterator[Outcome]:
+    first = [r.message for r in run.probe.frames if isinstance(r.message, SensorReport)][:1]
+    if not first or not first[0].status & Status.NO_HELLO:
+        yield Outcome(
+            "R1",
+            "reports say no Hello since power-up until the first Hello",
+            None,
+            "not exercised: the MCU had a Hello since its power-up; reset it and run again",
+        )
+        return
+    yield Outcome(
+        "R1",
+        "reports say no Hello since power-up until the first Hello",
+        True,
+        f"first report {_bits(first[0].status)}, after Hello bit 5 clear",
+    )
+
+
+CHECKS: tuple[Check, ...] = (
+    check_capabilities,
+    check_versions,
+    check_sequence,
+    check_reports,
+    check_reset,
+    check_watchdog,
+    check_moves,
+    check_refusals,
+    check_clamp,
+    check_stops,
+    check_framing,
+)
+
+
+def handshake(probe: Probe, outcomes: list[Outcome]) -> Capabilities:
+    """The opening: H2, and H4 when the MCU speaks another version (SilentError then, and when
+    it does not answer)."""
+    probe.collect(0.1)
+    probe.write(DELIMITER)
+    began = time.monotonic()
+    capabilities = probe.hello()
+    for _ in range(4):
+        if capabilities is not None:
+            break
+        capabilities = probe.hello()
+    took = time.monotonic() - began
+    if probe.foreign:
+        versions = sorted(set(probe.foreign))
+        outcomes.append(
+            Outcome("H4", "the MCU speaks link version 2", False, f"its frames carry {versions}")
+        )
+        raise SilentError("another link version")
+    outcomes.append(
+        Outcome(
+            "H2",
+            "Hello is answered with Capabilities within 100 ms",
+            capabilities is not None and took <= ANSWER,
+            "no Capabilities" if capabilities is None else f"after {took * 1e3:.0f} ms",
+        )
+    )
+    if capabilities is None:
+        raise SilentError("no Capabilities")
+    return capabilities
+
+
+def run_checks(port: serial.Serial) -> list[Outcome]:
+    """Every check on the MCU behind ``port``, in order; the robot is left holding."""
+    probe = Probe(port)
+    outcomes: list[Outcome] = []
+    try:
+        capabilities = handshake(probe, outcomes)
+        axis = next(k for k in range(3) if capabilities.axes & (1 << k))
+        speed = min(TEST_SPEED, 0.5 * capabilities.max_speed)
+        run = Run(probe, capabilities, axis, speed)
+        for check in CHECKS:
+            outcomes += check(run)
+        outcomes.append(
+            Outcome(
+                "F1",
+                "every frame from the MCU is intact",
+                probe.bad == 0,
+                f"{len(probe.frames)} frames, {probe.bad} bad",
+            )
+        )
+    except SilentError as exc:
+        outcomes.append(Outcome("-", "the remaining checks", False, f"stopped: {exc}"))
+    finally:
+        probe.feeding = 0.0
+        with contextlib.suppress(serial.SerialException):
+            probe.send(Stop(Stop.HOLD))
+    return outcomes
