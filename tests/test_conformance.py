@@ -2,7 +2,10 @@
 model passes every rule that binds the MCU in docs/serial-protocol.md, and the tool checks each
 of them (the rule numbers it reports are the document's MCU rules, read from the document); a
 version-1 variant fails H4; and a port that is not an emulator's is refused without --yes before
-anything is sent to it."""
+anything is sent to it. The emulator runs in this process under SCHED_FIFO, but the virtual
+machine's host can still stall it past the rules' timing (reports every 5 ms, answers within
+100 ms): a run during which the emulator fell so far behind that it skipped physics
+(``MAX_CATCH_UP``) is run again (``unstalled`` of tests/runtime.py)."""
 
 from __future__ import annotations
 
@@ -21,7 +24,7 @@ from cohesive.agent.scheduling import rt_priority_for_new_threads
 from cohesive.protocols.hardware import FirmwareVariant, Rig
 from cohesive.protocols.scenario import load_scenario
 from cohesive.twin.emulation.emulator import Emulator
-from tests.runtime import RT_PRIORITY
+from tests.runtime import ATTEMPTS, RT_PRIORITY, unstalled
 
 SCENARIO = load_scenario("scenarios/paper.toml")
 DOCUMENT = Path("docs/serial-protocol.md").read_text(encoding="utf-8")
@@ -33,11 +36,11 @@ def _mcu_rules() -> set[str]:
 
 
 @contextmanager
-def _emulated(tmp_path: Path, rig: Rig | None = None) -> Iterator[Path]:
+def _emulated(tmp_path: Path, rig: Rig | None = None) -> Iterator[Emulator]:
     with rt_priority_for_new_threads(RT_PRIORITY), Emulator(
         SCENARIO, ["r1"], tmp_path / "ports", rig, seed=1
     ) as emulator:  # fmt: skip
-        yield emulator.ports["r1"]
+        yield emulator
 
 
 def _conformance(*args: str) -> tuple[int, Any, str]:
@@ -53,8 +56,14 @@ def _conformance(*args: str) -> tuple[int, Any, str]:
 
 
 def test_the_emulated_firmware_passes_every_rule(tmp_path: Path) -> None:
-    with _emulated(tmp_path) as port:
-        code, result, err = _conformance("--port", str(port), "--json")
+    attempts = iter(range(ATTEMPTS))
+
+    def attempt() -> tuple[int, Any, str, float]:
+        with _emulated(tmp_path / str(next(attempts))) as emulator:
+            code, result, err = _conformance("--port", str(emulator.ports["r1"]), "--json")
+            return code, result, err, 1e3 * emulator.stats().skipped
+
+    code, result, err, _ = unstalled(attempt, lambda outcome: outcome[3])  # ms skipped
     failed = [r for r in result["rules"] if r["passed"] is not True]
     assert not failed, failed
     assert code == 0, err
@@ -65,8 +74,8 @@ def test_the_emulated_firmware_passes_every_rule(tmp_path: Path) -> None:
 
 
 def test_a_version_1_firmware_fails_h4(tmp_path: Path) -> None:
-    with _emulated(tmp_path, Rig(firmware=FirmwareVariant(link_version=1))) as port:
-        code, out, _ = _conformance("--port", str(port))
+    with _emulated(tmp_path, Rig(firmware=FirmwareVariant(link_version=1))) as emulator:
+        code, out, _ = _conformance("--port", str(emulator.ports["r1"]))
     assert code == 1
     assert out.splitlines()[0] == "FAIL H4  the MCU speaks link version 2: its frames carry [1]"
 

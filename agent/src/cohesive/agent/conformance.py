@@ -2,7 +2,10 @@
 port through every numbered rule that binds the MCU, and says for each what it saw.
 
 ``Probe`` owns the port on the caller's thread (no threads of its own): it sends frames, and
-collects what comes back with each frame's receipt time on the monotonic clock. ``CHECKS`` run
+collects what comes back with each frame's receipt time on the monotonic clock, and each
+report's sample time mapped onto that clock (the smallest receipt − MCU time seen), so that a
+check judges the reports sampled after what it did, even when this process stalled and read
+older ones late. ``CHECKS`` run
 in order on one probe, each a function returning its ``Outcome``s; a check that finds the MCU
 silent ends the run. The robot moves by at most ``TRAVEL`` per check at ``TEST_SPEED`` (the speed
 clamp's check moves 1 mm at the robot's own limit) and is driven back after each move. SI units.
@@ -55,6 +58,9 @@ ANSWER = 0.1
 """Seconds an answer may take (H2)."""
 ERROR_QUIET = 1.05
 """Seconds to wait for an Error code's once-a-second limit to pass (E1)."""
+PATIENCE = 1.0
+"""Seconds to wait for an answer the timing of which is not the point (this process may stall:
+timing is judged from the order of frames and the reports' own sample times)."""
 
 
 class SilentError(Exception):
@@ -79,6 +85,8 @@ class Received:
     """Receipt [s; host monotonic clock]."""
     seq: int
     message: Frame
+    mcu: float | None
+    """A report's MCU time, unwrapped [s]; None for other frames."""
 
 
 @dataclass
@@ -97,6 +105,22 @@ class Probe:
     """Header versions of intact frames of another version."""
     frames: list[Received] = field(default_factory=list)
     """Every frame received, in order."""
+    offset: float = math.inf
+    """Smallest receipt − MCU time of a report [s]: the MCU clock's place on the host's."""
+    _raw: int | None = None
+    _mcu: float = 0.0
+    """The last report's MCU time, unwrapped [s]."""
+
+    def _unwrapped(self, report: SensorReport, receipt: float) -> float:
+        step = 0 if self._raw is None else (report.mcu_time_us - self._raw) % (1 << 32)
+        self._raw, self._mcu = report.mcu_time_us, self._mcu + step * 1e-6
+        self.offset = min(self.offset, receipt - self._mcu)
+        return self._mcu
+
+    def sampled(self, received: Received) -> float:
+        """When a report was sampled, by the best offset so far (another frame: its receipt)
+        [s; host monotonic clock]."""
+        return received.time if received.mcu is None else received.mcu + self.offset
 
     def write(self, data: bytes) -> None:
         self.port.write(data)
@@ -130,7 +154,10 @@ class Probe:
                 except FrameError:
                     self.bad += 1
                     continue
-                got.append(Received(receipt, seq, message))
+                mcu = (
+                    self._unwrapped(message, receipt) if isinstance(message, SensorReport) else None
+                )
+                got.append(Received(receipt, seq, message, mcu))
         self.frames += got
         return got
 
@@ -143,20 +170,47 @@ class Probe:
                     return item
         return None
 
-    def reports(self, seconds: float) -> list[SensorReport]:
-        return [r.message for r in self.collect(seconds) if isinstance(r.message, SensorReport)]
+    def reports(self, seconds: float, since: float | None = None) -> list[SensorReport]:
+        """The reports sampled from ``since`` (default: now) to ``seconds`` from now."""
+        start = time.monotonic() if since is None else since
+        self.collect(seconds)
+        return self.sampled_between(start, time.monotonic())
 
-    def report(self) -> SensorReport:
-        """The next report; SilentError when none comes within a second."""
-        got = self.until(1.0, lambda r: isinstance(r.message, SensorReport))
+    def sampled_between(self, start: float, end: float) -> list[SensorReport]:
+        """The reports received so far that were sampled from ``start`` to ``end``."""
+        return [
+            r.message
+            for r in self.frames
+            if isinstance(r.message, SensorReport) and start <= self.sampled(r) <= end
+        ]
+
+    def report(self, after: float | None = None) -> SensorReport:
+        """The first report sampled after ``after`` (default: now); SilentError when none
+        comes within a second."""
+        start = time.monotonic() if after is None else after
+        got = self.until(
+            PATIENCE, lambda r: isinstance(r.message, SensorReport) and self.sampled(r) >= start
+        )
         if got is None or not isinstance(got.message, SensorReport):
             raise SilentError("no sensor report within 1 s")
         return got.message
 
     def hello(self) -> Capabilities | None:
         self.send(Hello())
-        got = self.until(ANSWER, lambda r: isinstance(r.message, Capabilities))
+        got = self.until(PATIENCE, lambda r: isinstance(r.message, Capabilities))
         return got.message if got is not None and isinstance(got.message, Capabilities) else None
+
+    def fenced(self, data: bytes) -> list[Received]:
+        """Write ``data``, then a Hello; what came back up to the Hello's Capabilities (the
+        fence: everything ``data`` caused came before it)."""
+        first = len(self.frames)
+        self.write(data)
+        self.hello()
+        return self.frames[first:]
+
+    def since(self, first: int) -> list[Received]:
+        """The frames received after the first ``first``."""
+        return self.frames[first:]
 
 
 @dataclass
@@ -186,6 +240,15 @@ class Run:
 
     def command(self, speed: float, seconds: float) -> None:
         self.probe.send(VelocityCommand(self.velocity(speed), round(seconds * 1e6)))
+
+    def interrupted(self, speed: float, seconds: float, then: Frame) -> float:
+        """Start a move, and send ``then`` a quarter of the way; how long the move ran before
+        [s], from the two frames' sending."""
+        self.command(speed, seconds)
+        began = self.probe.sent_at
+        self.probe.collect(seconds / 4)
+        self.probe.send(then)
+        return self.probe.sent_at - began
 
     def settled(self, seconds: float = SETTLE) -> float:
         """Where the robot is once ``seconds`` have passed (watchdog fed) [m]."""
@@ -251,12 +314,12 @@ def check_versions(run: Run) -> Iterator[Outcome]:
         ("a version-9 Hello of 9 bytes", bytes([9, Hello.TYPE, 0, 0, 9, 1, 2, 3, 4])),
     )
     for what, body in cases:
-        probe.send_body(body)
-        got = probe.collect(ANSWER)
+        got = probe.fenced(encode_body(body))
         errors = [r.message for r in got if isinstance(r.message, ErrorReport)]
         capabilities = [r for r in got if isinstance(r.message, Capabilities)]
         right = [e for e in errors if e.code == ErrorCode.UNSUPPORTED_VERSION]
-        passed = bool(right) and right[0].text == f"speaks {LINK_VERSION}" and not capabilities
+        passed = bool(right) and right[0].text == f"speaks {LINK_VERSION}"
+        passed = passed and len(capabilities) == 1  # the fence's only
         seen = f"answers {[(e.code, e.text) for e in errors]}, Capabilities {len(capabilities)}"
         yield Outcome("H3", f"{what} is answered with Error 2 in a version-2 frame", passed, seen)
 
@@ -293,7 +356,10 @@ def check_reports(run: Run) -> Iterator[Outcome]:
     )
     mcu = np.cumsum(np.concatenate([[0], steps])) * 1e-6
     host = np.array([r.time for r in got])
-    rate = float(np.polyfit(host - host[0], mcu, 1)[0])
+    late = host - host[0] - mcu  # each report's delay beyond the earliest: its lower envelope
+    quarter = max(1, len(got) // 4)
+    span = float(mcu[-quarter:].mean() - mcu[:quarter].mean())
+    rate = 1.0 - float(late[-quarter:].min() - late[:quarter].min()) / span
     yield Outcome(
         "S2",
         "the MCU time rises and runs at real time within 1 %",
@@ -358,7 +424,7 @@ def check_watchdog(run: Run) -> Iterator[Outcome]:
     start = run.position()
     run.command(0.0, 0.0)
     probe.feeding = watchdog / 3
-    armed = [r.status for r in probe.reports(3 * watchdog)][2:]
+    armed = [r.status for r in probe.reports(3 * watchdog, probe.sent_at + ANSWER / 10)]
     fed = bool(armed) and not any(s & Status.WATCHDOG_TRIPPED for s in armed)
     yield Outcome(
         "W1",
@@ -373,17 +439,17 @@ def check_watchdog(run: Run) -> Iterator[Outcome]:
         f"{len(armed)} reports over {3 * watchdog * 1e3:.0f} ms, bit 2 clear in all: {fed}",
     )
     probe.feeding = 0.0
-    quiet = time.monotonic()
+    quiet = probe.sent_at
     got = probe.until(
-        watchdog + 0.2,
+        watchdog + 1.0,
         lambda r: (
             isinstance(r.message, SensorReport) and bool(r.message.status & Status.WATCHDOG_TRIPPED)
         ),
     )
-    late = (got.time - quiet) if got else math.inf
+    late = (probe.sampled(got) - quiet) if got else math.inf
     allowed = watchdog + 2 * c.report_period_us * 1e-6 + 0.02
     probe.send(Heartbeat(0))
-    after = probe.reports(0.05)
+    after = probe.reports(0.05, probe.sent_at + ANSWER / 10)
     cleared = any(not r.status & Status.WATCHDOG_TRIPPED for r in after)
     yield Outcome(
         "W2",
@@ -410,28 +476,25 @@ def check_moves(run: Run) -> Iterator[Outcome]:
     )
     run.back_to(start)
     start = run.position()
-    run.command(v, length)
-    run.probe.collect(length / 4)
-    run.command(v, length / 4)
-    passed, moved = run.landed(start, v * length / 2)
+    ran = run.interrupted(v, length, VelocityCommand(run.velocity(v), round(length / 4 * 1e6)))
+    expected = v * (ran + length / 4)
+    passed, moved = run.landed(start, expected, length / 4)
     yield Outcome(
         "V2",
         "a command replaces the one under way, from where its reference is",
         passed,
-        f"moved {_mm(moved)}, expected {_mm(v * length / 2)} (ignored: {_mm(v * length)}, "
-        f"queued: {_mm(1.25 * v * length)})",
+        f"moved {_mm(moved)}, expected {_mm(expected)} (ignored: {_mm(v * length)}, "
+        f"queued: {_mm(v * (length + length / 4))})",
     )
     run.back_to(start)
     start = run.position()
-    run.command(v, length)
-    run.probe.collect(length / 4)
-    run.command(v, 0.0)
-    passed, moved = run.landed(start, v * length / 4)
+    ran = run.interrupted(v, length, VelocityCommand(run.velocity(v), 0))
+    passed, moved = run.landed(start, v * ran)
     yield Outcome(
         "V3",
         "a command of duration 0 stops a move where its reference is",
         passed,
-        f"moved {_mm(moved)}, expected {_mm(v * length / 4)}",
+        f"moved {_mm(moved)}, expected {_mm(v * ran)}",
     )
     run.back_to(start)
 
@@ -442,10 +505,11 @@ def check_refusals(run: Run) -> Iterator[Outcome]:
     for what, value in (("NaN", math.nan), ("infinity", math.inf)):
         velocity = [0.0, 0.0, 0.0]
         velocity[run.axis] = value
+        first = len(probe.frames)
         probe.send(VelocityCommand((velocity[0], velocity[1], velocity[2]), 200_000))
-        got = probe.collect(SETTLE)
-        errors = _codes(got)
+        probe.collect(SETTLE)
         moved = run.position() - start
+        errors = _codes(probe.since(first))
         refused = abs(moved) <= 2 * run.count
         if value != value:  # the first: its Error is due (E1)
             refused = refused and ErrorCode.COMMAND_REFUSED in errors
@@ -464,9 +528,10 @@ def check_clamp(run: Run) -> Iterator[Outcome]:
     length = 0.001 / limit
     start = run.position()
     run.command(2 * limit, length)
-    statuses = [r.status for r in probe.reports(length)]
+    began = probe.sent_at
+    passed, moved = run.landed(start, limit * length, length)
+    statuses = [r.status for r in probe.sampled_between(began, began + length)]
     limited = any(s & Status.SPEED_LIMITED for s in statuses)
-    passed, moved = run.landed(start, limit * length)
     yield Outcome(
         "V5",
         "a command above the limit runs at the limit, its duration kept, bit 3 set",
@@ -477,9 +542,10 @@ def check_clamp(run: Run) -> Iterator[Outcome]:
     start = run.position()
     exact = struct.unpack("<f", struct.pack("<f", limit))[0]
     run.command(-exact, length)
-    statuses = [r.status for r in probe.reports(length)]
+    began = probe.sent_at
+    passed, moved = run.landed(start, -limit * length, length)
+    statuses = [r.status for r in probe.sampled_between(began, began + length)]
     limited = any(s & Status.SPEED_LIMITED for s in statuses)
-    passed, moved = run.landed(start, -limit * length)
     yield Outcome(
         "V5",
         "a command exactly at the limit runs unchanged, bit 3 clear",
@@ -502,27 +568,25 @@ def check_clamp(run: Run) -> Iterator[Outcome]:
 def check_stops(run: Run) -> Iterator[Outcome]:
     probe, v, length = run.probe, run.speed, TRAVEL / run.speed
     start = run.position()
-    run.command(v, length)
-    probe.collect(length / 4)
-    probe.send(Stop(Stop.HOLD))
-    passed, moved = run.landed(start, v * length / 4)
+    ran = run.interrupted(v, length, Stop(Stop.HOLD))
+    passed, moved = run.landed(start, v * ran)
     status = probe.report().status
     powered = bool(status & Status.MOTORS_ENABLED) and not status & Status.ESTOP_LATCHED
     yield Outcome(
         "P1",
         "Stop 0 holds where the reference is, motors powered",
         passed and powered,
-        f"moved {_mm(moved)}, expected {_mm(v * length / 4)}; status {_bits(status)}",
+        f"moved {_mm(moved)}, expected {_mm(v * ran)}; status {_bits(status)}",
     )
     run.back_to(start)
     for mode, rule in ((Stop.EMERGENCY, "P2"), (7, "P3")):
         start = run.position()
         probe.send(Stop(mode))
-        probe.collect(0.05)
-        latched = probe.report().status
+        latched = probe.report(probe.sent_at + ANSWER / 10).status
+        first = len(probe.frames)
         run.command(v, length)
-        errors = _codes(probe.collect(ANSWER))
         passed, moved = run.landed(start, 0.0, length)
+        errors = _codes(probe.since(first))
         off = latched & Status.ESTOP_LATCHED and not latched & Status.MOTORS_ENABLED
         again = probe.hello()
         status = probe.report().status
@@ -553,9 +617,7 @@ def check_framing(run: Run) -> Iterator[Outcome]:
     probe = run.probe
     probe.collect(ERROR_QUIET)
     garbage = os.urandom(12).replace(DELIMITER, b"\x01") + DELIMITER
-    for _ in range(5):
-        probe.write(garbage)
-    errors = _codes(probe.collect(0.5))
+    errors = _codes(probe.fenced(garbage * 5))
     yield Outcome(
         "F2",
         "garbage is dropped and answered with Error 1",
@@ -580,14 +642,12 @@ def check_framing(run: Run) -> Iterator[Outcome]:
     }
     for what, data in cases.items():
         rule, title = what.split(" ", 1)
-        probe.write(data)
-        answered = probe.until(ANSWER, lambda r: isinstance(r.message, Capabilities))
-        works = probe.hello() is not None
+        answers = sum(isinstance(r.message, Capabilities) for r in probe.fenced(data))
         yield Outcome(
             rule,
             f"{title} is dropped, and the next Hello answered",
-            answered is None and works,
-            f"answered itself: {answered is not None}; next Hello answered: {works}",
+            answers == 1,
+            f"Capabilities {answers} (1: the next Hello's only)",
         )
 
 
@@ -624,43 +684,52 @@ CHECKS: tuple[Check, ...] = (
 )
 
 
-def handshake(probe: Probe, outcomes: list[Outcome]) -> Capabilities:
-    """The opening: H2, and H4 when the MCU speaks another version (SilentError then, and when
-    it does not answer)."""
+def handshake(probe: Probe) -> tuple[Capabilities, Callable[[], Outcome]]:
+    """The opening: the Capabilities, and the H2 outcome to judge once the MCU clock's offset
+    is known best (at the end). SilentError, with an H4 outcome for the caller when the MCU
+    speaks another version, or when it does not answer."""
     probe.collect(0.1)
     probe.write(DELIMITER)
-    began = time.monotonic()
+    first = len(probe.frames)
     capabilities = probe.hello()
-    for _ in range(4):
+    for _ in range(2):
         if capabilities is not None:
             break
+        first = len(probe.frames)
         capabilities = probe.hello()
-    took = time.monotonic() - began
+    asked = probe.sent_at
     if probe.foreign:
-        versions = sorted(set(probe.foreign))
-        outcomes.append(
-            Outcome("H4", "the MCU speaks link version 2", False, f"its frames carry {versions}")
-        )
-        raise SilentError("another link version")
-    outcomes.append(
-        Outcome(
-            "H2",
-            "Hello is answered with Capabilities within 100 ms",
-            capabilities is not None and took <= ANSWER,
-            "no Capabilities" if capabilities is None else f"after {took * 1e3:.0f} ms",
-        )
-    )
+        raise SilentError(f"its frames carry link version {sorted(set(probe.foreign))}")
     if capabilities is None:
         raise SilentError("no Capabilities")
-    return capabilities
+
+    def judge() -> Outcome:
+        """H2 from the order of frames: no report sampled more than ANSWER after the Hello
+        may come before the Capabilities."""
+        before = [0.0]
+        for received in probe.since(first):
+            if isinstance(received.message, Capabilities):
+                break
+            if isinstance(received.message, SensorReport):
+                before.append(probe.sampled(received) - asked)
+        took = max(before)
+        return Outcome(
+            "H2",
+            "Hello is answered with Capabilities within 100 ms",
+            took <= ANSWER,
+            f"after reports sampled up to {took * 1e3:.0f} ms after the Hello",
+        )
+
+    return capabilities, judge
 
 
 def run_checks(port: serial.Serial) -> list[Outcome]:
     """Every check on the MCU behind ``port``, in order; the robot is left holding."""
     probe = Probe(port)
     outcomes: list[Outcome] = []
+    judge: Callable[[], Outcome] | None = None
     try:
-        capabilities = handshake(probe, outcomes)
+        capabilities, judge = handshake(probe)
         axis = next(k for k in range(3) if capabilities.axes & (1 << k))
         speed = min(TEST_SPEED, 0.5 * capabilities.max_speed)
         run = Run(probe, capabilities, axis, speed)
@@ -675,9 +744,16 @@ def run_checks(port: serial.Serial) -> list[Outcome]:
             )
         )
     except SilentError as exc:
+        if judge is None and probe.foreign:
+            versions = sorted(set(probe.foreign))
+            outcomes.append(
+                Outcome(
+                    "H4", "the MCU speaks link version 2", False, f"its frames carry {versions}"
+                )
+            )
         outcomes.append(Outcome("-", "the remaining checks", False, f"stopped: {exc}"))
     finally:
         probe.feeding = 0.0
         with contextlib.suppress(serial.SerialException):
             probe.send(Stop(Stop.HOLD))
-    return outcomes
+    return [judge(), *outcomes] if judge else outcomes
