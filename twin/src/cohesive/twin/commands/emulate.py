@@ -8,7 +8,11 @@ robot's state. Started by a launcher that dies (cohesive up killed), it keeps it
 until every robot's watchdog has stopped it, at most 1 s, as real robots would stop.
 The physics runs at the [hardware] loop rate (1 kHz by default): a PI plus feed-forward velocity
 loop with a motor lag and a speed limit, quantised encoders, and load cells with noise and bias.
---rig gives the true rig when it differs from the scenario (other stiffnesses, other hardware).
+--rig gives the true rig when it differs from the scenario (other stiffnesses, other hardware),
+and its [firmware] table a firmware that departs from the serial protocol (docs/serial-
+protocol.md) in one way: link_version = 1, axes = "x", restart_after = 2.0 [s]. The folder of
+links holds .cohesive-emulator while it runs: cohesive conformance drives its ports without
+--yes.
 
 examples:
   cohesive emulate scenarios/paper.toml --robots all
