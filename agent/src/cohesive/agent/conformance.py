@@ -206,7 +206,7 @@ class Probe:
         first = len(self.frames)
         self.write(data)
         self.hello()
-        return self.frames[first:]
+        return self.since(first)
 
     def since(self, first: int) -> list[Received]:
         """The frames received after the first ``first``."""
@@ -256,9 +256,11 @@ class Run:
         return self.position()
 
     def back_to(self, where: float) -> None:
-        """Drive the robot back to ``where`` along the axis at the checks' speed."""
+        """Drive the robot back to ``where`` along the axis at the checks' speed, unless it is
+        within 2 counts, or further than a check can have taken it (then the positions are not
+        to be trusted, and it stays)."""
         off = where - self.position()
-        if abs(off) > 2 * self.count:
+        if 2 * self.count < abs(off) <= 2 * TRAVEL:
             self.command(math.copysign(self.speed, off), abs(off) / self.speed)
             self.settled(abs(off) / self.speed + SETTLE)
 
