@@ -110,19 +110,21 @@ def launch(
         launcher.close()
 
 
-def unstalled(trial: Callable[[], Result], jitter_ms: Callable[[Result], float]) -> Result:
+def unstalled(
+    trial: Callable[[], Result], jitter_ms: Callable[[Result], float], limit_ms: float = STALL_MS
+) -> Result:
     """The first of up to ATTEMPTS runs of ``trial`` whose loop jitter p99 (``jitter_ms`` of its
-    result [ms]: the largest any agent reported) stayed within STALL_MS; AssertionError when
+    result [ms]: the largest any agent reported) stayed within ``limit_ms``; AssertionError when
     every one was stalled. SCHED_FIFO keeps other processes from stalling a trial, not the
     virtual machine's host, and a stall while D peaks spoils D̄."""
     stalled = []
     for _ in range(ATTEMPTS):
         result = trial()
-        if (jitter := jitter_ms(result)) <= STALL_MS:
+        if (jitter := jitter_ms(result)) <= limit_ms:
             return result
         stalled.append(round(jitter, 1))
         time.sleep(STALL_PAUSE)  # bounded: ATTEMPTS pauses at most
-    raise AssertionError(f"every trial was stalled: loop jitter p99 {stalled} ms > {STALL_MS} ms")
+    raise AssertionError(f"every trial was stalled: loop jitter p99 {stalled} ms > {limit_ms} ms")
 
 
 def dsr_problem(value: float, simulated: float) -> str:

@@ -3,9 +3,9 @@ model passes every rule that binds the MCU in docs/serial-protocol.md, and the t
 of them (the rule numbers it reports are the document's MCU rules, read from the document); a
 version-1 variant fails H4; and a port that is not an emulator's is refused without --yes before
 anything is sent to it. The emulator runs in this process under SCHED_FIFO, but the virtual
-machine's host can still stall it past the rules' timing (reports every 5 ms, answers within
-100 ms): a run during which the emulator fell so far behind that it skipped physics
-(``MAX_CATCH_UP``) is run again (``unstalled`` of tests/runtime.py)."""
+machine's host can still stall it past the rules' timing (a report every 5 ms, within 2.5 ms):
+a run during which the emulator's loop fell more than SLACK behind is run again (``unstalled``
+of tests/runtime.py)."""
 
 from __future__ import annotations
 
@@ -28,6 +28,8 @@ from tests.runtime import ATTEMPTS, RT_PRIORITY, unstalled
 
 SCENARIO = load_scenario("scenarios/paper.toml")
 DOCUMENT = Path("docs/serial-protocol.md").read_text(encoding="utf-8")
+SLACK = 0.1 * SCENARIO.hardware.report_period + 2 / SCENARIO.hardware.loop_rate
+"""How late a report may be under rule S1 [s]: an emulator loop later than this was stalled."""
 
 
 def _mcu_rules() -> set[str]:
@@ -61,9 +63,9 @@ def test_the_emulated_firmware_passes_every_rule(tmp_path: Path) -> None:
     def attempt() -> tuple[int, Any, str, float]:
         with _emulated(tmp_path / str(next(attempts))) as emulator:
             code, result, err = _conformance("--port", str(emulator.ports["r1"]), "--json")
-            return code, result, err, 1e3 * emulator.stats().skipped
+            return code, result, err, 1e3 * emulator.stats().latest
 
-    code, result, err, _ = unstalled(attempt, lambda outcome: outcome[3])  # ms skipped
+    code, result, err, _ = unstalled(attempt, lambda outcome: outcome[3], 1e3 * SLACK)
     failed = [r for r in result["rules"] if r["passed"] is not True]
     assert not failed, failed
     assert code == 0, err

@@ -2,10 +2,10 @@
 
 One thread runs the loop at ``loop_rate`` on absolute deadlines. Between ticks it waits on the
 ptys with ``select`` and hands each command to the firmware stamped with its arrival time, so a
-command's ramp starts when it arrived, not at the next tick. Each step's sample is stamped with
-the MCU clock at the step's due time, which is when its physics is, even when the step runs
-late. After a stall longer than ``MAX_CATCH_UP`` (the process was stopped) the physics skips
-ahead instead of racing; the MCUs' clocks, like real ones, keep counting through it.
+command's ramp starts when it arrived, not at the next tick. After a stall longer than
+``MAX_CATCH_UP`` (the process was stopped) the physics skips ahead instead of racing; the MCUs'
+clocks, like real ones, keep counting through it. ``stats().latest`` says how far the loop fell
+behind: an emulated MCU keeps the protocol's timing only as well as its host lets it.
 
 Each time a robot's watchdog stops it (it tripped, and the robot slowed below
 ``STOPPED_SPEED``) its ``RobotStatus`` goes to ``watchdog_stops``; ``wait_stopped`` waits for
@@ -66,6 +66,8 @@ class EmulatorStats:
     ticks: int
     skipped: float
     """Seconds of physics skipped after stalls."""
+    latest: float
+    """The longest the loop fell behind real time [s]: a stall of the process or its host."""
     commands: dict[str, int]
     bad_frames: dict[str, int]
     lost_writes: int
@@ -131,6 +133,7 @@ class Emulator:
         self._thread = threading.Thread(target=self._run, name="emulator", daemon=True)
         self._ticks = 0
         self._skipped = 0.0
+        self._latest = 0.0
         self._lost = 0
         self._start = 0.0
         self._powered = [0.0] * len(robots)
@@ -178,7 +181,7 @@ class Emulator:
             k = self._restarts.get()
             self.physics.hold(k, self.physics.time)
             self.firmware[k] = self._firmware(k)
-            self._powered[k] = self._start + self.physics.time  # its clock counts from 0
+            self._powered[k] = time.monotonic()
 
     def _write(self, pty: RobotPty, data: bytes) -> None:
         if data and not pty.write(data):
@@ -201,9 +204,9 @@ class Emulator:
         encoder = self.physics.encoder()
         load_cell = self.physics.load_cell()
         t = self.physics.time
-        due = self._start + t  # when this step is due: its sample's true time, late or not
+        now = time.monotonic()
         for k, (pty, firmware) in enumerate(zip(self.ptys, self.firmware, strict=True)):
-            clock_us = round((due - self._powered[k]) * 1e6)
+            clock_us = round((now - self._powered[k]) * 1e6)
             self._write(pty, firmware.tick(t, clock_us, encoder[k], load_cell[k]))
         self._note_watchdog_stops()
 
@@ -250,6 +253,7 @@ class Emulator:
         h = self.physics.h
         while not self._stop.is_set():
             behind = time.monotonic() - self._start - self.physics.time
+            self._latest = max(self._latest, behind - h)  # a step is due every h
             if behind > MAX_CATCH_UP:
                 skip = behind - h
                 self._start += skip
@@ -263,6 +267,7 @@ class Emulator:
         return EmulatorStats(
             ticks=self._ticks,
             skipped=self._skipped,
+            latest=self._latest,
             commands={rid: fw.commands for rid, fw in zip(self.robots, self.firmware, strict=True)},
             bad_frames={
                 rid: fw.bad_frames for rid, fw in zip(self.robots, self.firmware, strict=True)
