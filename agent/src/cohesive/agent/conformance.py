@@ -451,7 +451,8 @@ def check_watchdog(run: Run) -> Iterator[Outcome]:
     late = (probe.sampled(got) - quiet) if got else math.inf
     allowed = watchdog + 2 * c.report_period_us * 1e-6 + 0.02
     probe.send(Heartbeat(0))
-    after = probe.reports(0.05, probe.sent_at + ANSWER / 10)
+    beat = probe.sent_at + ANSWER / 10
+    after = [probe.report(beat), probe.report(beat + c.report_period_us * 1e-6)]
     cleared = any(not r.status & Status.WATCHDOG_TRIPPED for r in after)
     yield Outcome(
         "W2",
