@@ -34,6 +34,7 @@ from cohesive.agent.presence import LOOKUP_TIMEOUT, present, who
 from cohesive.agent.process import lifeline_popen
 from cohesive.agent.scheduling import rt_priority_argv, rt_priority_for_new_threads
 from cohesive.agent.validation import STOPPED
+from cohesive.cli import EXIT_USER_ERROR
 from cohesive.protocols import keys
 from cohesive.protocols.errors import UserError
 from cohesive.protocols.messages import (
@@ -83,6 +84,11 @@ silent for HEALTH_SILENCE is lost."""
 
 class LaunchError(RuntimeError):
     """The trial failed; the message says which robot or process and why."""
+
+
+class RefusedError(LaunchError):
+    """An agent refused the trial (it exited with code 2: its port, or its robot's firmware
+    does not fit); the message is its own line."""
 
 
 class TrialStoppedError(LaunchError):
@@ -423,6 +429,24 @@ class Launcher:
 
     # --- the trial ----------------------------------------------------------------------
 
+    def _agent_said(self, timeout: float) -> LaunchError | None:
+        """The error of an agent that ended itself saying why (its firmware does not fit: a
+        RefusedError; its microcontroller restarted mid-trial), waiting up to ``timeout`` s for
+        one that is leaving; None if none. It says why the robot left, which the twin cannot."""
+        deadline = time.monotonic() + timeout
+        agents = [c for c in self.children if c.name in self.plan.agents]
+        while True:
+            for child in agents:
+                code = child.process.poll()
+                if code and (said := child.tail(1)).startswith("cohesive agent: error: "):
+                    line = f"robot {child.name}: its agent process exited (code {code}): {said}"
+                    return RefusedError(line) if code == EXIT_USER_ERROR else LaunchError(line)
+            with self.observed.lock:
+                leaving = any(rid in self.observed.lost for rid in self.plan.agents)
+            if not leaving or time.monotonic() >= deadline:
+                return None
+            time.sleep(0.02)  # polling the exit, bounded by the deadline
+
     def _exited_child(self) -> str:
         """What a child but the twin that exited said, or "" while they all run."""
         for child in self.children:
@@ -444,6 +468,8 @@ class Launcher:
         if lost and not problem:
             problem = f"robot {lost[0]} left the trial (its agent is gone)"
         if problem:
+            if own := self._agent_said(VERDICT_WAIT):
+                raise own
             raise LaunchError(self._twin_verdict(VERDICT_WAIT) or problem)
 
     def _twin_verdict(self, timeout: float) -> str:
@@ -587,7 +613,7 @@ class Launcher:
             if status == "":
                 break
             if status:
-                raise LaunchError(status)
+                raise self._agent_said(VERDICT_WAIT) or LaunchError(status)
             self._check_children()
             if time.monotonic() >= next_report:
                 with self.observed.lock:
@@ -680,6 +706,8 @@ class Launcher:
         while not self._loss_known(since) and time.monotonic() < since + LOSS_GATHER:
             self.observed.changed.wait(0.05)
             self.observed.changed.clear()
+        if own := self._agent_said(0.0):
+            raise own
         if exited := self._exited_child():
             raise LaunchError(exited)
         lost = self._lost()
