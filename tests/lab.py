@@ -202,6 +202,7 @@ class Lab:
 
     def start(self, machine: str, name: str, argv: list[str]) -> subprocess.Popen[str]:
         """Start ``cohesive ARGV`` on ``machine`` as ``name``, output in ``log(name)``."""
+        assert name not in self.processes, f"{name} is running already"
         log = (self.folder / f"{name}.log").open("w")
         process = subprocess.Popen(
             self.machines[machine].command([*CLI, *argv]),

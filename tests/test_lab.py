@@ -76,6 +76,7 @@ class Fleet:
         """Start a resident agent on each robot's host (driver "sim" or "serial": the rig's
         port under ports-TAG); returns the folder of their black-box logs."""
         logs = self.folder / f"logs-{tag}"
+        self._clear(*OFFSETS)
         for rid, driver in drivers.items():
             config = self.folder / f"{rid}-{tag}.toml"
             port = f'port = "{self.folder / f"ports-{tag}" / rid}"\n' if driver == "serial" else ""
@@ -87,6 +88,12 @@ class Fleet:
         for rid in drivers:
             self.lab.wait_for(rid, IDLE)
         return logs
+
+    def _clear(self, *names: str) -> None:
+        """End what an earlier test left running, had it failed before ending it."""
+        for name in names:
+            if name in self.lab.processes:
+                self.lab.stop(name)
 
     def end(self, *names: str) -> None:
         for name in names:
@@ -105,6 +112,7 @@ class Fleet:
             "--seed",
             "1",
         ]
+        self._clear(*(name for name in self.lab.processes if name.startswith("emulator-")))
         self.lab.start("rig", f"emulator-{tag}", [*argv, *RT_FLAGS])
         self.lab.wait_for(f"emulator-{tag}", "ready")
 
