@@ -33,7 +33,7 @@ from playwright.sync_api import expect, sync_playwright
 from cohesive.viewer.robot_log_report import aligned_trial
 from tests.conftest import PAPER
 from tests.lab import CLI, Lab, LinkFaults
-from tests.runtime import RT_FLAGS, unstalled
+from tests.runtime import RT_FLAGS, jitter_ms, unstalled
 from tests.viewing import CHROMIUM_ARGS, WAIT_MS, chromium
 
 CARRY = Path(__file__).parent / "scenarios" / "carry10.toml"
@@ -216,7 +216,7 @@ def test_the_paper_across_the_lab_lockstep_equals_sim_and_real_time_is_within_5_
         argv = fleet.up(PAPER, "--clock", "realtime", "--duration", duration, "--record", recording)
         return _result(fleet.run(*argv))
 
-    realtime = unstalled(trial, lambda result: float(result["loop_jitter_p99_ms"]))
+    realtime = unstalled(trial, jitter_ms)
     ratio = realtime["max_deformation_m"] / simulated
     print(f"real time across the lab: D̄ {realtime['max_deformation_m']:.6f} m against sim "
           f"{simulated:.6f} m ({ratio:.3f}); sensing age p99 "
@@ -229,9 +229,12 @@ def test_the_paper_across_the_lab_lockstep_equals_sim_and_real_time_is_within_5_
 
 def test_a_degraded_link_to_one_soft_robot_still_completes_the_trial(fleet: Fleet) -> None:
     """5 ms each way and 1 % of frames lost on r2's link. A lost frame stalls TCP until it is
-    sent again, and a reading that misses its δt/2 is bridged by the last one: at worst one
-    step old. So the trial runs gains that ``cohesive design`` makes for force readings one step
-    old (delay margin ≥ 1 step), and D̄ may reach the price design puts on that delay."""
+    sent again, and a reading that misses its δt/2 is bridged by the last one, one step old; two
+    missed in a row hold the robot for a step ("stale force reading"). So the trial runs gains
+    that ``cohesive design`` makes for readings one step old (delay margin ≥ 1 step; the
+    paper's own gains have none), and design's price for that delay is printed. The holds are
+    beyond that model, so what the test accepts is that the cohesive law keeps at least half
+    its lead: D̄ below half the baseline law's on the same gains (``cohesive sim``)."""
     design = ["design", PAPER, "--settling-time", "10.25", "--sensing-delay", "1", "--json"]
     designed = json.loads(fleet.run(*design).stdout)
     assert designed["delay_margin_steps"] >= 1
@@ -243,19 +246,21 @@ def test_a_degraded_link_to_one_soft_robot_still_completes_the_trial(fleet: Flee
     relay = fleet.lab.relays["r2"]
     relay.faults = DEGRADED
     frames, lost = relay.frames, relay.lost
+    argv = fleet.up(scenario, "--clock", "realtime", "--duration", "8")
     try:
-        done = fleet.run(*fleet.up(scenario, "--clock", "realtime", "--duration", "8"))
+        result = unstalled(lambda: _result(fleet.run(*argv)), jitter_ms)
     finally:
         relay.faults = LinkFaults(delay=0.0, loss=0.0)
-    result = _result(done)
-    accepted = designed["max_deformation_m"] * (1 + REALTIME_TOLERANCE)
+    baseline = sim(scenario, "--law", "baseline", "--duration", "8")["max_deformation_m"]
+    accepted = baseline / 2
     print(f"degraded link (5 ms each way, 1 % lost: {relay.lost - lost} of {relay.frames - frames} "
-          f"frames): D̄ {result['max_deformation_m']:.6f} m, accepted up to {accepted:.6f} m "
-          f"(design, readings 1 step old); sensing age p99 {result['sensing_age_p99_ms']:.1f} ms; "
-          f"faults {result['faults']}")  # fmt: skip
+          f"frames): D̄ {result['max_deformation_m']:.6f} m, accepted below {accepted:.6f} m "
+          f"(half the baseline's); design's price for readings 1 step old "
+          f"{designed['max_deformation_m']:.6f} m; sensing age p99 "
+          f"{result['sensing_age_p99_ms']:.1f} ms; faults {result['faults']}")  # fmt: skip
     assert result["steps"] == round(8 / DT)
     assert relay.lost - lost > 0
-    assert result["max_deformation_m"] <= accepted
+    assert result["max_deformation_m"] < accepted
     fleet.end(*OFFSETS)
 
 
@@ -282,10 +287,10 @@ def _cut_mid_trial(fleet: Fleet, argv: list[str], name: str) -> tuple[float, int
     cut = time.time()  # just before: nothing the robots did after it can come before the cut
     fleet.lab.cut(*robots)
     try:
-        code = fleet.lab.processes[name].wait(60)
+        fleet.lab.processes[name].wait(60)
     finally:
         fleet.lab.restore(*robots)
-    return cut, code
+    return cut, fleet.lab.stop(name)
 
 
 def _back_in_the_fleet(fleet: Fleet) -> None:
