@@ -59,7 +59,7 @@ CUT_AT = 5.0
 """Seconds after the robots start running that the cables are pulled (the opening goal follows
 the start by a 1 s warm-up)."""
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.lab]
 
 
 @dataclass
