@@ -50,7 +50,7 @@ from cohesive.protocols.session import NetworkOptions, open_session
 from cohesive.protocols.snapshots import snapshot_arrays
 from cohesive.twin import invitations, operator
 from cohesive.twin.metrics import TrialMetrics, observed_metrics
-from cohesive.twin.runtime import STOPPED_BY_OPERATOR
+from cohesive.twin.runtime import STOPPED_BY_OPERATOR, LostRobotsError
 from cohesive.twin.security.acl import router_settings
 
 M = TypeVar("M", bound=Message)
@@ -442,7 +442,7 @@ class Launcher:
         with self.observed.lock:
             lost = [rid for rid in self.observed.lost if rid in self.plan.agents]
         if lost and not problem:
-            problem = f"robot {lost[0]} left the trial (its agent is gone)"
+            problem = str(LostRobotsError(lost))
         if problem:
             raise LaunchError(self._twin_verdict(VERDICT_WAIT) or problem)
 
