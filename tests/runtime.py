@@ -19,6 +19,7 @@ from cohesive.protocols.scenario import load_scenario
 from cohesive.protocols.session import NetworkOptions, open_session
 from cohesive.twin.launcher import Launcher, Plan
 from cohesive.twin.metrics import TrialMetrics
+from tests.stalls import StallWatch
 
 RT_PRIORITY = 10
 """SCHED_FIFO priority of the real-time trials' control processes (CI runs as root): a trial
@@ -110,19 +111,38 @@ def launch(
         launcher.close()
 
 
-def unstalled(trial: Callable[[], Result], jitter_ms: Callable[[Result], float]) -> Result:
-    """The first of up to ATTEMPTS runs of ``trial`` whose loop jitter p99 (``jitter_ms`` of its
-    result [ms]: the largest any agent reported) stayed within STALL_MS; AssertionError when
-    every one was stalled. SCHED_FIFO keeps other processes from stalling a trial, not the
-    virtual machine's host, and a stall while D peaks spoils D̄."""
+def unstalled(
+    trial: Callable[[], Result],
+    jitter_ms: Callable[[Result], float],
+    check: Callable[[Result], None] | None = None,
+) -> Result:
+    """The first of up to ATTEMPTS runs of ``trial`` that was not stalled: its loop jitter p99
+    (``jitter_ms`` of its result [ms]: the largest any agent reported) stayed within STALL_MS.
+    With ``check``, the first whose result passes it, stalled or not. A run whose ``trial`` or
+    ``check`` failed (AssertionError) is run again only when it was stalled, by its jitter or by
+    a stall of the host (tests.stalls); AssertionError when every run was stalled. SCHED_FIFO
+    keeps other processes from stalling a trial, not the virtual machine's host, and a stall
+    while D peaks spoils D̄."""
     stalled = []
     for _ in range(ATTEMPTS):
-        result = trial()
-        if (jitter := jitter_ms(result)) <= STALL_MS:
+        jitter, failure = 0.0, None  # no jitter known until the trial returns: no stall by it
+        with StallWatch() as watch:  # judged once it ended: a stall may have ended the trial
+            try:
+                result = trial()
+                jitter = jitter_ms(result)
+                if check is not None:
+                    check(result)
+                    return result
+            except AssertionError as exc:
+                failure = exc
+        if failure is not None and not watch.stalled and jitter <= STALL_MS:
+            raise failure
+        if failure is None and jitter <= STALL_MS:
             return result
-        stalled.append(round(jitter, 1))
+        said = f"{failure}".splitlines()[0] if failure else f"loop jitter p99 {jitter:.1f} ms"
+        stalled.append(f"{said} (the host stalled up to {1e3 * watch.longest:.0f} ms)")
         time.sleep(STALL_PAUSE)  # bounded: ATTEMPTS pauses at most
-    raise AssertionError(f"every trial was stalled: loop jitter p99 {stalled} ms > {STALL_MS} ms")
+    raise AssertionError(f"every trial was stalled (STALL_MS {STALL_MS} ms): {'; '.join(stalled)}")
 
 
 def dsr_problem(value: float, simulated: float) -> str:

@@ -10,16 +10,18 @@ the rig and to the machine: 0.0583–0.0623 m against the simulator's 0.0582 m (
 DSR's is not: a clean trial gives 1.1–1.3 × the simulator's 0.00563 m (motor lag, encoder
 counts, load-cell noise), but a stall of a process during the first seconds, when D peaks, can
 multiply it by 3–6. The control processes run under SCHED_FIFO (``--rt-priority``) as on a robot,
-which keeps other processes from stalling them, but not the virtual machine's host: a trial whose
-agents report a loop jitter p99 above STALL_MS was stalled, and is run again (``unstalled`` of
-tests/runtime.py). The first unstalled DSR trial (for repeated trials: the best seed) must land
-within 0.7–1.6 × the simulator's. Each check fails the baseline law run in place of the DSR
+which keeps other processes from stalling them, but not the virtual machine's host: a trial that
+misses its bound while its agents report a loop jitter p99 above STALL_MS, or while the host
+stalled this test's process, was stalled, and is run again (``unstalled`` of tests/runtime.py,
+tests/stalls.py). A DSR trial (for repeated trials: the best seed) must land within 0.7–1.6 × the
+simulator's. Each check fails the baseline law run in place of the DSR
 (about 10 ×) and a deformation twice what it is (2.3 × or more)."""
 
 from __future__ import annotations
 
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +29,7 @@ import numpy as np
 import pytest
 
 from tests.runtime import RT_FLAGS, cohesive_json, dsr_problem, free_endpoint, jitter_ms, unstalled
+from tests.stalls import retried_on_stall
 
 pytestmark = pytest.mark.slow
 
@@ -52,6 +55,16 @@ def _baseline_problem(value: float, simulated: float) -> str:
     )
 
 
+def _fits(law: str, simulated: dict[str, float]) -> Callable[[dict[str, Any]], None]:
+    """A check that a trial's result has the D̄ of ``law`` near the ``simulated`` one."""
+    problem = _baseline_problem if law == "baseline" else dsr_problem
+
+    def check(result: dict[str, Any]) -> None:
+        assert not problem(result["max_deformation_m"], simulated[law]), result
+
+    return check
+
+
 def test_mixed_trial_two_emulated_robots_and_two_soft_agents() -> None:
     simulated = _simulated(DURATION)
 
@@ -62,36 +75,39 @@ def test_mixed_trial_two_emulated_robots_and_two_soft_agents() -> None:
             timeout=180,
         )  # fmt: skip
 
-    baseline = trial("baseline")
+    baseline = unstalled(lambda: trial("baseline"), jitter_ms, _fits("baseline", simulated))
     assert baseline["agents"] == ["r1", "r2", "r3", "r4"]
     assert baseline["hardware"] == ["r1", "r2"]
     assert baseline["virtual"] == []
     assert baseline["law"] == "baseline"
-    assert not _baseline_problem(baseline["max_deformation_m"], simulated["baseline"])
-    dsr = unstalled(lambda: trial("dsr"), jitter_ms)
+    dsr = unstalled(lambda: trial("dsr"), jitter_ms, _fits("dsr", simulated))
     assert dsr["law"] == "dsr"
     value = dsr["max_deformation_m"]
     reduction = 1.0 - value / baseline["max_deformation_m"]
-    assert not dsr_problem(value, simulated["dsr"]), dsr
     assert reduction >= 0.8, f"reduction {100 * reduction:.1f} %"
 
 
 def test_repeated_trials_report_mean_and_spread_for_both_laws() -> None:
     simulated = _simulated(DURATION)
-    summary = cohesive_json(
-        "trials", PAPER, "--emulate", "all", "--repeat", "2", "--duration", str(DURATION),
-        "--json", *RT_FLAGS, "--listen", free_endpoint(), timeout=600,
-    )  # fmt: skip
-    assert summary["seeds"] == [1, 2]
-    values = {law: np.array(summary[law]["max_deformation_m"]["values"]) for law in simulated}
-    assert [len(v) for v in values.values()] == [2, 2]
-    reductions = 100.0 * (1.0 - values["dsr"] / values["baseline"])  # per seed, as the paper
-    problems = [
-        _baseline_problem(float(np.median(values["baseline"])), simulated["baseline"]),
-        dsr_problem(float(values["dsr"].min()), simulated["dsr"]),
-        "" if reductions.max() >= 80.0 else f"reductions {np.round(reductions, 1).tolist()} %",
-    ]
-    assert not any(problems), (problems, values)
+
+    def repeated() -> tuple[dict[str, Any], dict[str, np.ndarray], np.ndarray]:
+        summary = cohesive_json(
+            "trials", PAPER, "--emulate", "all", "--repeat", "2", "--duration", str(DURATION),
+            "--json", *RT_FLAGS, "--listen", free_endpoint(), timeout=600,
+        )  # fmt: skip
+        assert summary["seeds"] == [1, 2]
+        values = {law: np.array(summary[law]["max_deformation_m"]["values"]) for law in simulated}
+        assert [len(v) for v in values.values()] == [2, 2]
+        reductions = 100.0 * (1.0 - values["dsr"] / values["baseline"])  # per seed, as the paper
+        problems = [
+            _baseline_problem(float(np.median(values["baseline"])), simulated["baseline"]),
+            dsr_problem(float(values["dsr"].min()), simulated["dsr"]),
+            "" if reductions.max() >= 80.0 else f"reductions {np.round(reductions, 1).tolist()} %",
+        ]
+        assert not any(problems), (problems, values)
+        return summary, values, reductions
+
+    summary, values, reductions = retried_on_stall(repeated)
     for law, entry in ((law, summary[law]["max_deformation_m"]) for law in simulated):
         assert entry["mean"] == pytest.approx(values[law].mean(), rel=1e-12)
         assert entry["std"] == pytest.approx(np.std(values[law], ddof=1), rel=1e-12)
@@ -118,6 +134,7 @@ def test_robots_on_given_serial_ports(tmp_path: Path) -> None:
                 free_endpoint(), timeout=120,
             ),
             jitter_ms,
+            _fits("dsr", simulated),
         )  # fmt: skip
     finally:
         emulator.terminate()
@@ -125,7 +142,6 @@ def test_robots_on_given_serial_ports(tmp_path: Path) -> None:
     assert result["agents"] == ["r3", "r4"]
     assert result["hardware"] == ["r3", "r4"]
     assert result["virtual"] == ["r1", "r2"]
-    assert not dsr_problem(result["max_deformation_m"], simulated["dsr"]), result
 
 
 def test_an_agents_own_error_is_what_up_says(tmp_path: Path) -> None:

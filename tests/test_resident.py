@@ -244,9 +244,11 @@ def test_a_hardware_resident_runs_a_mixed_real_time_trial(fleet: Fleet, tmp_path
         result: dict[str, Any] = json.loads(done.stdout)
         return result
 
-    result = unstalled(trial, jitter_ms)
+    def tracking(result: dict[str, Any]) -> None:
+        assert not dsr_problem(result["max_deformation_m"], simulated["max_deformation_m"]), result
+
+    result = unstalled(trial, jitter_ms, tracking)
     assert result["resident"] == ["r1", "r2", "h1"]
     assert result["hardware"] == ["h1"]
-    assert not dsr_problem(result["max_deformation_m"], simulated["max_deformation_m"]), result
     assert "accepted (realtime, dsr)" in fleet.log("h1")
     assert fleet.log("h1").rstrip().endswith("; idle")

@@ -84,21 +84,26 @@ def test_an_emulated_realtime_trials_logs_agree_with_its_recording(
         )  # fmt: skip
         return result, folder
 
-    result, folder = unstalled(trial, lambda done: float(done[0]["loop_jitter_p99_ms"]))
-    assert result["hardware"] == ["r1", "r2", "r3", "r4"]
+    def agreeing(done: tuple[dict[str, Any], Path]) -> None:
+        result, folder = done
+        assert result["hardware"] == ["r1", "r2", "r3", "r4"]
+        recorded = _in_process(cohesive, "report", str(folder / "trial.mcap"))
+        logged = _logged(cohesive, folder, recorded)
+        assert logged["alignment"].startswith("one machine")
+        assert logged["law"] == recorded["law"] == "dsr"
+        for name, spread in PHASE_SPREAD.items():
+            off = logged[name] / recorded[name] - 1.0
+            assert abs(off) <= spread, f"{name}: logs {logged[name]}, recording {recorded[name]}"
+        for robot in logged["robots"].values():
+            assert robot["loop_jitter_p99_ms"] is not None
+            assert robot["log_dropped"] == 0
+            assert robot["states"] > 0
+
+    _, folder = unstalled(trial, lambda done: float(done[0]["loop_jitter_p99_ms"]), agreeing)
     recorded = _in_process(cohesive, "report", str(folder / "trial.mcap"))
+    logged = _logged(cohesive, folder, recorded)
     window = f"{recorded['steps'] * recorded['dt_s']:.6f}"
     logs = str(folder / "logs")
-    logged = _in_process(cohesive, "report", "--robot-logs", logs, "--duration", window)
-    assert logged["alignment"].startswith("one machine")
-    assert logged["law"] == recorded["law"] == "dsr"
-    for name, spread in PHASE_SPREAD.items():
-        off = logged[name] / recorded[name] - 1.0
-        assert abs(off) <= spread, f"{name}: logs {logged[name]}, recording {recorded[name]}"
-    for robot in logged["robots"].values():
-        assert robot["loop_jitter_p99_ms"] is not None
-        assert robot["log_dropped"] == 0
-        assert robot["states"] > 0
 
     # The same logs as if each robot ran on a machine of its own, its clock seconds apart.
     apart = tmp_path / "apart"
@@ -109,6 +114,15 @@ def test_an_emulated_realtime_trials_logs_agree_with_its_recording(
     assert moved["alignment"].startswith("several machines")
     for name in PHASE_SPREAD:
         assert math.isclose(moved[name], logged[name], rel_tol=ALIGNED), name
+
+
+def _logged(
+    cohesive: Callable[..., Outcome], folder: Path, recorded: dict[str, Any]
+) -> dict[str, Any]:
+    """The report of the robot logs in ``folder`` over the window of its ``recorded`` trial."""
+    window = f"{recorded['steps'] * recorded['dt_s']:.6f}"
+    logs = str(folder / "logs")
+    return _in_process(cohesive, "report", "--robot-logs", logs, "--duration", window)
 
 
 def _on_another_machine(source: Path, target: Path, shift: float) -> None:

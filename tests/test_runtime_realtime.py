@@ -28,7 +28,6 @@ import subprocess
 import sys
 from collections import defaultdict
 from collections.abc import Iterator
-from operator import itemgetter
 
 import pytest
 import zenoh
@@ -144,7 +143,11 @@ def test_realtime_trial_with_an_agent_per_robot_tracks_the_simulator(path: str) 
     )
     endpoint = free_endpoint()
     with router(endpoint):  # the trial's traffic under SCHED_FIFO too, not in this process
-        jitter_ms, problems = unstalled(lambda: _trial(plan, endpoint, reference), itemgetter(0))
+        unstalled(lambda: _trial(plan, endpoint, reference), lambda trial: trial[0], _within_bounds)
+
+
+def _within_bounds(trial: tuple[float, list[str]]) -> None:
+    jitter_ms, problems = trial
     assert not problems, f"{problems} (largest loop jitter p99 {jitter_ms:.1f} ms)"
 
 

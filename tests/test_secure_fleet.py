@@ -100,8 +100,10 @@ def test_a_secured_realtime_trial_tracks_the_simulator(fleet_keys: Path) -> None
         result: dict[str, Any] = json.loads(done.stdout)
         return result
 
-    result = unstalled(trial, lambda result: float(result["loop_jitter_p99_ms"]))
-    assert result["max_deformation_m"] == pytest.approx(simulated, rel=REALTIME_TOLERANCE)
+    def tracking(result: dict[str, Any]) -> None:
+        assert result["max_deformation_m"] == pytest.approx(simulated, rel=REALTIME_TOLERANCE)
+
+    unstalled(trial, lambda result: float(result["loop_jitter_p99_ms"]), tracking)
 
 
 @pytest.mark.parametrize(

@@ -25,6 +25,7 @@ from cohesive.protocols.hardware import Hardware, Rig
 from cohesive.protocols.scenario import Robot, Scenario, load_scenario
 from cohesive.twin.emulation.emulator import Emulator
 from tests.runtime import RT_PRIORITY
+from tests.stalls import stall_retried
 
 Vector = tuple[float, float, float]
 
@@ -66,6 +67,7 @@ def _physical_stiffness(scenario: Scenario, robot: str, emulated: list[str]) -> 
         ("scenarios/grid9.toml", ["r2", "r4", "r5", "r6"], "r5", (0.03, 0.02, 0.0)),
     ],
 )
+@stall_retried
 def test_tare_sign_scale_and_readings_carried_to_the_read(
     tmp_path: Path, path: str, emulated: list[str], robot: str, velocity: Vector
 ) -> None:
@@ -89,8 +91,10 @@ def test_tare_sign_scale_and_readings_carried_to_the_read(
                 before = emulator.physics.position[row].copy()
                 reading = driver.read()
                 after = emulator.physics.position[row].copy()
-                # Off where the rig went during the read (a stall of this test widens that).
-                low, high = np.minimum(before, after), np.maximum(before, after)
+                # Off where the rig went during the read (a stall of this test widens that),
+                # and went on to while its physics is behind the clock the reading is for.
+                ahead = np.abs(velocity) * emulator.lag()
+                low, high = np.minimum(before, after) - ahead, np.maximum(before, after) + ahead
                 errors.append(reading.position - np.clip(reading.position, low, high))
                 driver.command(np.array(velocity), deadline - time.monotonic())
                 _sleep_until(deadline)
@@ -133,6 +137,7 @@ def _bridge(server: socket.socket, device: Path, stop: threading.Event) -> None:
     os.close(fd)
 
 
+@stall_retried
 def test_a_socket_url_reaches_the_robot(tmp_path: Path) -> None:
     stop = threading.Event()
     with (

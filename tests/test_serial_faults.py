@@ -36,6 +36,7 @@ from cohesive.protocols.serial_link import (
     encode_frame,
 )
 from tests.serial_line import FaultyLine
+from tests.stalls import stall_retried
 
 SCENARIO_PATH = "scenarios/paper.toml"
 SCENARIO = load_scenario(SCENARIO_PATH)
@@ -110,6 +111,7 @@ def _resumed(transport: MemoryTransport, since: float) -> bool:
     return any(s.running and not s.fault for s in _states_after(transport, since))
 
 
+@stall_retried
 def test_garbage_is_counted_and_truncated_frames_stop_the_robot_until_they_end(
     tmp_path: Path,
 ) -> None:
@@ -151,6 +153,7 @@ def test_garbage_is_counted_and_truncated_frames_stop_the_robot_until_they_end(
         emulator.wait(10)
 
 
+@stall_retried
 def test_a_silent_emulator_stops_the_robot_and_it_resumes(tmp_path: Path) -> None:
     emulator = _emulator(tmp_path)
     try:
@@ -194,6 +197,7 @@ def _move_and_settle(
     return np.array(positions[-1])
 
 
+@stall_retried
 def test_a_killed_emulator_is_a_fault_and_its_successor_waits_for_a_rehome(
     tmp_path: Path,
 ) -> None:

@@ -37,6 +37,7 @@ from cohesive.protocols.serial_link import (
 )
 from cohesive.twin.emulation.emulator import Emulator
 from tests.runtime import RT_PRIORITY
+from tests.stalls import stall_retried
 
 SCENARIO = load_scenario("scenarios/paper.toml")
 DT = SCENARIO.dt
@@ -65,6 +66,7 @@ def _driver(emulator: Emulator, dropped: Counter[str] | None = None) -> SerialDr
     return SerialDriver(link, MonotonicClock(), Counter() if dropped is None else dropped)
 
 
+@stall_retried
 def test_an_mcu_restart_mid_trial_stops_the_robot_until_it_is_rehomed(tmp_path: Path) -> None:
     with _emulated(tmp_path) as emulator, rt_priority_for_new_threads(RT_PRIORITY):
         dropped: Counter[str] = Counter()
@@ -174,6 +176,7 @@ def test_the_emulated_firmware_of_another_version_is_refused(tmp_path: Path) -> 
         _driver(emulator).connect()
 
 
+@stall_retried
 def test_reads_and_rehome_feed_the_watchdog_and_a_stalled_caller_lets_it_trip(
     tmp_path: Path,
 ) -> None:
@@ -193,6 +196,7 @@ def test_reads_and_rehome_feed_the_watchdog_and_a_stalled_caller_lets_it_trip(
         assert time.monotonic() - stalled < WATCHDOG + 0.1
 
 
+@stall_retried
 def test_connect_after_close_starts_afresh(tmp_path: Path) -> None:
     with _emulated(tmp_path) as emulator:
         driver = _driver(emulator)

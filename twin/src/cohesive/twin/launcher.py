@@ -489,11 +489,25 @@ class Launcher:
             if status is not None and status.phase in phases:
                 return ""
             code = twin.process.poll()
-            if code is not None:
+            if code is not None and not (code == 0 and self._said(phases, VERDICT_WAIT)):
                 return f"the twin exited (code {code}): {twin.tail()}"
-            return None
+            return "" if code is not None else None
 
         return check
+
+    def _said(self, phases: tuple[str, ...], timeout: float) -> bool:
+        """Whether the twin's status reaches one of ``phases`` within ``timeout`` [s]: a twin
+        that exited may have said it last, on its way still."""
+        deadline = time.monotonic() + timeout
+        while True:
+            with self.observed.lock:
+                status = self.observed.status
+            if status is not None and status.phase in phases:
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            self.observed.changed.wait(0.02)
+            self.observed.changed.clear()
 
     def _command(self, session: zenoh.Session, command: Command) -> None:
         replies = operator.send(session, self.fleet, command)

@@ -199,6 +199,11 @@ class Emulator:
         with self._changed:
             self._changed.notify_all()
 
+    def lag(self) -> float:
+        """How far [s] the rig's physics is behind the host clock now, a step at most when the
+        loop keeps up (any thread; approximate while running)."""
+        return max(time.monotonic() - self._start - self.physics.time, 0.0)
+
     def status(self, index: int) -> RobotStatus:
         """Robot ``index``'s state now (any thread; approximate while running)."""
         firmware = self.firmware[index]

@@ -1,0 +1,113 @@
+"""The host's stalls, as a thread of the test process sees them, and timing checks run again
+when one spoiled them.
+
+The virtual machines these tests run on lose their CPUs to their host for tens of ms at a time
+(steal time, in spells). Every process stops then, this one too: a thread that sleeps 1 ms at a
+time and finds it woke ``STALL_GAP`` late saw a stall. A timing check that fails while no stall
+was seen fails the test at once; one that fails across a stall is run again, a bounded number
+of times.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import itertools
+import os
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import TypeVar
+
+STALL_GAP = 0.010
+"""Seconds a 1 ms sleep of the watching thread may overrun before it counts as a stall of the
+host: a third of the paper's δt, and twice Python's thread switch interval (5 ms), so that
+another thread holding the GIL is not taken for the host."""
+TICK = 0.001
+"""Seconds the watching thread sleeps between looks at the clock."""
+WATCH_PRIORITY = 30
+"""SCHED_FIFO priority of the watching thread, above the trials' (tests.runtime.RT_PRIORITY),
+so that only the host, not this machine's own processes, delays it (ignored without the right)."""
+TRIES = 6
+"""Runs of a timing check at most, when each failed across a stall."""
+PAUSE = 3.0
+"""Seconds to wait after a stalled run before the next: the host's stalls come in spells."""
+
+Result = TypeVar("Result")
+
+
+class StallWatch:
+    """A context in which a daemon thread measures the longest stall of the host [s]
+    (``longest``, read from any thread)."""
+
+    def __init__(self) -> None:
+        self.longest = 0.0
+        self._done = threading.Event()
+        self._watching = threading.Event()
+        self._thread = threading.Thread(target=self._watch, name="stall-watch", daemon=True)
+
+    def __enter__(self) -> StallWatch:
+        self._thread.start()
+        self._watching.wait()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._done.set()
+        self._thread.join()
+
+    @property
+    def stalled(self) -> bool:
+        """Whether a stall longer than STALL_GAP was seen."""
+        return self.longest > STALL_GAP
+
+    def _watch(self) -> None:
+        with contextlib.suppress(OSError):  # without the right, a busy process looks like a stall
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(WATCH_PRIORITY))
+        last = time.monotonic()
+        self._watching.set()
+        while True:
+            done = self._done.wait(TICK)
+            now = time.monotonic()  # also at the end: the last stall may be what ended the run
+            self.longest = max(self.longest, now - last - TICK)
+            if done:
+                return
+            last = now
+
+
+def retried_on_stall(check: Callable[[], Result], tries: int = TRIES) -> Result:
+    """``check()``'s result; its AssertionError when it failed with no stall of the host seen,
+    or when each of ``tries`` runs failed across one (then naming the stalls)."""
+    stalls: list[float] = []
+    while True:
+        with StallWatch() as watch:  # judged once it ended: a stall may have ended the run
+            try:
+                return check()
+            except AssertionError as exc:
+                failure = exc
+        stalls.append(round(1e3 * watch.longest, 1))
+        if not watch.stalled or len(stalls) == tries:
+            if len(stalls) > 1:
+                print(f"failed runs, the host's longest stall in each [ms]: {stalls}")
+            raise failure
+        time.sleep(PAUSE)  # bounded: tries - 1 pauses at most
+
+
+def stall_retried(test: Callable[..., None]) -> Callable[..., None]:
+    """``test`` run by ``retried_on_stall``, each run with a fresh folder of its own inside its
+    ``tmp_path`` fixture, when it takes one."""
+
+    @functools.wraps(test)
+    def run(*args: object, **kwargs: object) -> None:
+        runs = itertools.count()
+
+        def once() -> None:
+            fresh = dict(kwargs)
+            if isinstance(given := kwargs.get("tmp_path"), Path):
+                fresh["tmp_path"] = folder = given / f"run{next(runs)}"
+                folder.mkdir()
+            test(*args, **fresh)
+
+        retried_on_stall(once)
+
+    return run
