@@ -4,8 +4,8 @@ of them (the rule numbers it reports are the document's MCU rules, read from the
 version-1 variant fails H4; and a port that is not an emulator's is refused without --yes before
 anything is sent to it. The emulator runs in this process under SCHED_FIFO, but the virtual
 machine's host can still stall it past the rules' timing (a report every 5 ms, within 2.5 ms):
-a run during which the emulator's loop fell more than SLACK behind is run again (``unstalled``
-of tests/runtime.py)."""
+a run that fails a rule while the emulator's loop fell more than SLACK behind, or while the host
+stalled this process, is run again (``unstalled`` of tests/runtime.py)."""
 
 from __future__ import annotations
 
@@ -65,11 +65,14 @@ def test_the_emulated_firmware_passes_every_rule(tmp_path: Path) -> None:
             code, result, err = _conformance("--port", str(emulator.ports["r1"]), "--json")
             return code, result, err, 1e3 * emulator.stats().latest
 
-    code, result, err, _ = unstalled(attempt, lambda outcome: outcome[3], 1e3 * SLACK)
-    failed = [r for r in result["rules"] if r["passed"] is not True]
-    assert not failed, failed
-    assert code == 0, err
-    assert result["passed"] is True
+    def passing(outcome: tuple[int, Any, str, float]) -> None:
+        code, result, err, _ = outcome
+        failed = [r for r in result["rules"] if r["passed"] is not True]
+        assert not failed, failed
+        assert code == 0, err
+        assert result["passed"] is True
+
+    _, result, _, _ = unstalled(attempt, lambda outcome: outcome[3], passing, 1e3 * SLACK)
     checked = {r["rule"] for r in result["rules"]}
     assert len(_mcu_rules()) >= 30
     assert checked == _mcu_rules(), checked ^ _mcu_rules()

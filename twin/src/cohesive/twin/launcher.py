@@ -51,7 +51,7 @@ from cohesive.protocols.session import NetworkOptions, open_session
 from cohesive.protocols.snapshots import snapshot_arrays
 from cohesive.twin import invitations, operator
 from cohesive.twin.metrics import TrialMetrics, observed_metrics
-from cohesive.twin.runtime import STOPPED_BY_OPERATOR
+from cohesive.twin.runtime import STOPPED_BY_OPERATOR, LostRobotsError
 from cohesive.twin.security.acl import router_settings
 
 M = TypeVar("M", bound=Message)
@@ -466,7 +466,7 @@ class Launcher:
         with self.observed.lock:
             lost = [rid for rid in self.observed.lost if rid in self.plan.agents]
         if lost and not problem:
-            problem = f"robot {lost[0]} left the trial (its agent is gone)"
+            problem = str(LostRobotsError(lost))
         if problem:
             if own := self._agent_said(VERDICT_WAIT):
                 raise own
@@ -515,11 +515,25 @@ class Launcher:
             if status is not None and status.phase in phases:
                 return ""
             code = twin.process.poll()
-            if code is not None:
+            if code is not None and not (code == 0 and self._said(phases, VERDICT_WAIT)):
                 return f"the twin exited (code {code}): {twin.tail()}"
-            return None
+            return "" if code is not None else None
 
         return check
+
+    def _said(self, phases: tuple[str, ...], timeout: float) -> bool:
+        """Whether the twin's status reaches one of ``phases`` within ``timeout`` [s]: a twin
+        that exited may have said it last, on its way still."""
+        deadline = time.monotonic() + timeout
+        while True:
+            with self.observed.lock:
+                status = self.observed.status
+            if status is not None and status.phase in phases:
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            self.observed.changed.wait(0.02)
+            self.observed.changed.clear()
 
     def _command(self, session: zenoh.Session, command: Command) -> None:
         replies = operator.send(session, self.fleet, command)
