@@ -85,6 +85,7 @@ def test_tare_sign_scale_and_readings_carried_to_the_read(
             assert at_rest.force is not None
             assert np.all(np.abs(at_rest.force) < 0.002)  # the 0.05 N bias is tared away
             errors = []
+            commanded = 0.0  # seconds of motion sent: a late loop sends a shorter step
             start = time.monotonic()
             for k in range(40):  # the robot moves at ``velocity`` in position-target steps
                 deadline = start + (k + 1) * scenario.dt
@@ -96,14 +97,16 @@ def test_tare_sign_scale_and_readings_carried_to_the_read(
                 ahead = np.abs(velocity) * emulator.lag()
                 low, high = np.minimum(before, after) - ahead, np.maximum(before, after) + ahead
                 errors.append(reading.position - np.clip(reading.position, low, high))
-                driver.command(np.array(velocity), deadline - time.monotonic())
+                duration = max(deadline - time.monotonic(), 0.0)
+                driver.command(np.array(velocity), duration)
+                commanded += duration
                 _sleep_until(deadline)
             time.sleep(0.3)
             reading = driver.read()
     resolution = RIG.hardware.encoder_resolution if RIG.hardware else 0.0
     assert np.max(np.abs(errors[1:])) < 2 * resolution + 1e-4
     moved = reading.position
-    planned = np.array(velocity) * 40 * scenario.dt
+    planned = np.array(velocity) * commanded
     assert np.linalg.norm(moved - planned) <= 0.03 * np.linalg.norm(planned), moved
     assert reading.force is not None
     # The robot moved ahead of its resting neighbours on the rig: f = Σ k (y − y_j), newtons.
