@@ -86,7 +86,8 @@ class TrialReport:
     """Twin steps between the first and last recorded snapshot that are not in the file."""
     first_missing_step: int | None
     dropped: dict[str, dict[str, int]]
-    """Messages dropped as malformed: by the report ("recording"), the twin and each robot."""
+    """Messages dropped as malformed or refused (a state the twin's clock map refuses): by the
+    report ("recording"), the twin and each robot."""
     twin_phase: str | None
     """The twin's last reported phase (ready, running, done, failed), None if none recorded."""
     twin_reason: str

@@ -4,8 +4,8 @@ Reads an MCAP file of `cohesive record` (a cut-off one too: what is whole on dis
 max deformation D̄ [m], the max force f̄ [N], the 2 % settling time [s] and the max speed [m/s],
 computed as `cohesive sim` computes them, so a lockstep recording gives the simulator's numbers;
 per robot its largest force, loop jitter and sensing age (from its health reports); and what was
-lost: snapshot steps missing from the file, and messages dropped as malformed. The window runs
-from the goal (the step before the virtual source moves) to the last snapshot.
+lost: snapshot steps missing from the file, and messages dropped as malformed or refused. The
+window runs from the goal (the step before the virtual source moves) to the last snapshot.
 
 With two recordings, one must be of each law (the law the robots' states report, else the
 recorded scenario's) and the reductions are printed. PNG figures go into --out DIR: the force on
@@ -235,4 +235,4 @@ def _losses(report: TrialReport) -> str:
         for source, counts in report.dropped.items()
         if sum(counts.values())
     ]
-    return f"  lost: {missing}; dropped as malformed: {'; '.join(dropped) or 'none'}"
+    return f"  lost: {missing}; dropped as malformed or refused: {'; '.join(dropped) or 'none'}"
