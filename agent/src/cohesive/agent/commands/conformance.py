@@ -62,7 +62,8 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     """Run ``cohesive conformance``; returns the exit code."""
     import serial
 
-    from cohesive.agent.conformance import TEST_SPEED, TRAVEL, run_checks
+    from cohesive.agent.conformance import TEST_SPEED, run_checks
+    from cohesive.agent.conformance_probe import TRAVEL
     from cohesive.protocols.errors import UserError
 
     if not args.yes and not emulated(args.port):
