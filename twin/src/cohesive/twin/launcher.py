@@ -165,6 +165,8 @@ class Plan:
     """The emulator's noise seed."""
     rig: str | None = None
     """The emulator's rig file."""
+    firmware: str = "python"
+    """The emulator's MCU code: "python" (the model) or "c" (the reference firmware)."""
     record: str | None = None
     """An MCAP file to record the whole trial into."""
     robot_logs: str | None = None
@@ -750,6 +752,7 @@ class Launcher:
         argv += ["--robots", ",".join(plan.emulate), "--links", str(links)]
         argv += [] if plan.seed is None else ["--seed", str(plan.seed)]
         argv += [] if plan.rig is None else ["--rig", plan.rig]
+        argv += ["--firmware", plan.firmware]
         argv += rt_priority_argv(plan.rt_priority)
         self.progress(f"starting the emulator for {', '.join(plan.emulate)}")
         self._start_until("emulator", argv, logs, EMULATOR_READY)

@@ -12,12 +12,15 @@ loop with a motor lag and a speed limit, quantised encoders, and load cells with
 and its [firmware] table a firmware that departs from the serial protocol (docs/serial-
 protocol.md) in one way: link_version = 1, axes = "x", restart_after = 2.0 [s]. The folder of
 links holds .cohesive-emulator while it runs: cohesive conformance drives its ports without
---yes.
+--yes. --firmware c runs the reference firmware in C (firmware/ of the repository, the code a
+board runs) in place of the Python model; its shared library is built with the system's cc on
+first use into ~/.cache/cohesive/firmware/ ($XDG_CACHE_HOME).
 
 examples:
   cohesive emulate scenarios/paper.toml --robots all
   cohesive agent scenarios/paper.toml --robot r1 --driver serial --port /tmp/cohesive-ports/r1
   cohesive emulate scenarios/paper.toml --robots r1,r2 --rig stiffer.toml --seed 3
+  cohesive emulate scenarios/paper.toml --robots all --firmware c
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from typing import TYPE_CHECKING, TextIO
 
 from cohesive.agent.scheduling import add_rt_priority_argument
 from cohesive.cli.flags import add_scenario_argument, folder_to_fill
+from cohesive.twin.commands.firmware_flag import add_firmware_argument
 from cohesive.twin.commands.robot_lists import add_robot_list_argument, robot_ids
 
 if TYPE_CHECKING:
@@ -46,6 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="the true rig: springs [N/m] and [hardware] (default: the scenario's)",
     )
     parser.add_argument("--seed", type=int, help="sensor-noise seed (default: fresh each run)")
+    add_firmware_argument(parser, "")
     parser.add_argument(
         "--links",
         type=folder_to_fill,
@@ -74,7 +79,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     with tempfile.TemporaryDirectory(prefix="cohesive-ports-") as default_links:
         links = Path(args.links or default_links)
         done = threading.Event()
-        with Emulator(scenario, robots, links, rig, args.seed) as emulator:
+        with Emulator(scenario, robots, links, rig, args.seed, args.firmware) as emulator:
             for robot_id, port in emulator.ports.items():
                 out.write(f"{robot_id} {port}\n")
             say_ready("ready", out)

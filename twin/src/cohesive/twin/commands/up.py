@@ -6,8 +6,9 @@ viewer started by hand joins the trial. Ctrl-C ends every process cleanly. With 
 viewer stays open after the trial, until Ctrl-C (--view-exit: it ends with the trial).
 
 Hardware robots run real time, always as agent processes with the serial driver: --emulate
-starts `cohesive emulate` for them (ptys, rig physics), --serial ID=PORT uses real ports. Their
-springs to each other are physical; springs to the other robots are emulated by the twin.
+starts `cohesive emulate` for them (ptys, rig physics; --firmware c: running the reference
+firmware in C instead of its Python model), --serial ID=PORT uses real ports. Their springs to
+each other are physical; springs to the other robots are emulated by the twin.
 
 --resident ID,ID… invites robots whose resident agents (cohesive agent --config robot.toml) are
 on the fleet; --resident all, every one present whose robot the scenario names. Each is offered
@@ -32,6 +33,7 @@ examples:
   cohesive up scenarios/paper.toml --clock lockstep --view 8081 --view-exit
   cohesive up scenarios/paper.toml --agents r1,r2 --clock realtime --duration 20
   cohesive up scenarios/paper.toml --emulate all --duration 20
+  cohesive up scenarios/paper.toml --emulate all --firmware c --duration 20
   cohesive up scenarios/paper.toml --emulate all --record trial.mcap --robot-logs logs
   cohesive up scenarios/paper.toml --emulate r1,r2 --agents none
   cohesive up scenarios/paper.toml --serial r1=/dev/ttyACM0 --serial r2=/dev/ttyACM1
@@ -57,6 +59,7 @@ from cohesive.cli.flags import (
 )
 from cohesive.protocols.scenario import Scenario
 from cohesive.protocols.session import add_network_arguments
+from cohesive.twin.commands.firmware_flag import add_firmware_argument
 from cohesive.twin.commands.lines import id_list
 from cohesive.twin.commands.robot_lists import add_robot_list_argument, robot_ids, serial_ports
 from cohesive.twin.commands.terminal import announcer, status_line
@@ -152,6 +155,7 @@ def _add_hardware_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--seed", type=int, help="--emulate: the sensor-noise seed (default: a fresh one)"
     )
+    add_firmware_argument(parser, "--emulate: ")
 
 
 def run(args: argparse.Namespace, out: TextIO) -> int:
@@ -213,6 +217,7 @@ def _plan(args: argparse.Namespace) -> Plan:
         emulate=emulate,
         seed=args.seed,
         rig=args.rig,
+        firmware=args.firmware,
         record=args.record,
         robot_logs=args.robot_logs,
         rt_priority=args.rt_priority,
@@ -248,6 +253,8 @@ def _hardware(args: argparse.Namespace, scenario: Scenario) -> tuple[dict[str, s
         raise UserError("hardware robots run in real time; drop --clock lockstep")
     if (args.rig or args.seed is not None) and not emulate:
         raise UserError("--rig and --seed are for --emulate")
+    if args.firmware != "python" and not emulate:
+        raise UserError(f"--firmware {args.firmware} is for --emulate")
     return serial, emulate
 
 

@@ -12,6 +12,11 @@ Each time a robot's watchdog stops it (it tripped, and the robot slowed below
 every robot to be so, as when its agent died. ``restart`` restarts one robot's MCU, and the
 rig's firmware variant (``[firmware] restart_after``) has each one restart by itself once. The
 folder of port links holds EMULATOR_MARKER while the emulator runs.
+
+``firmware`` picks each MCU's code: "python", the reference model (``firmware.Firmware``, whose
+velocity loop is the physics' own), or "c", the reference firmware in C that boards run
+(``native_firmware.NativeFirmware``, built on first use), whose loop computes the drive of
+every step.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ import scipy.sparse as sp
 from cohesive.protocols.hardware import EMULATOR_MARKER, FirmwareVariant, Hardware, Rig
 from cohesive.protocols.scenario import Scenario
 from cohesive.twin.emulation.firmware import Firmware
+from cohesive.twin.emulation.native_firmware import NativeFirmware
 from cohesive.twin.emulation.physics import RigPhysics
 from cohesive.twin.emulation.ptys import RobotPty
 from cohesive.twin.network import spring_laplacian
@@ -112,6 +118,7 @@ class Emulator:
         links: Path,
         rig: Rig | None = None,
         seed: int | None = None,
+        firmware: str = "python",
     ) -> None:
         hardware: Hardware = rig.hardware if rig and rig.hardware else scenario.hardware
         self.robots = robots
@@ -119,10 +126,13 @@ class Emulator:
         config = {robot.id: robot for robot in scenario.robots}
         self._gains = [config[rid].force_sign * config[rid].force_scale for rid in robots]
         self.variant = rig.firmware if rig else FirmwareVariant()
+        self._native = firmware == "c"
         self._boot = random.SystemRandom().getrandbits(32)
         """The boot id before the next MCU's power-up (each power-up takes the next one); not
         from ``seed``: two emulators with one seed are still two MCUs."""
-        self.firmware = [self._firmware(k) for k in range(len(robots))]
+        self.firmware: list[Firmware | NativeFirmware] = [
+            self._firmware(k) for k in range(len(robots))
+        ]
         self._restarted = [False] * len(robots)
         """Whether each robot's variant restart (restart_after) happened."""
         links.mkdir(parents=True, exist_ok=True)
@@ -146,9 +156,10 @@ class Emulator:
         """Each stop of a robot by its watchdog, as it happens (from the loop's thread); a
         reader may put None to end its own reading."""
 
-    def _firmware(self, index: int) -> Firmware:
+    def _firmware(self, index: int) -> Firmware | NativeFirmware:
         self._boot = (self._boot + 1) % (1 << 32) or 1
-        return Firmware(index, self.physics, self._gains[index], self.variant, self._boot)
+        kind = NativeFirmware if self._native else Firmware
+        return kind(index, self.physics, self._gains[index], self.variant, self._boot)
 
     @property
     def ports(self) -> dict[str, Path]:
@@ -199,7 +210,7 @@ class Emulator:
 
     def _tick(self) -> None:
         self._restart_pending()
-        self.physics.step()
+        self._step()
         self._ticks += 1
         encoder = self.physics.encoder()
         load_cell = self.physics.load_cell()
@@ -209,6 +220,20 @@ class Emulator:
             clock_us = round((now - self._powered[k]) * 1e6)
             self._write(pty, firmware.tick(t, clock_us, encoder[k], load_cell[k]))
         self._note_watchdog_stops()
+
+    def _step(self) -> None:
+        """One physics step under the MCUs' velocity loops: the C firmware's drive, or the
+        Python model's (the physics' own loop)."""
+        if not self._native:
+            self.physics.step()
+            return
+        encoder = self.physics.encoder()
+        end = self.physics.time + self.physics.h
+        drive = np.zeros_like(encoder)
+        for k, firmware in enumerate(self.firmware):
+            if isinstance(firmware, NativeFirmware):
+                drive[k] = firmware.control(end, encoder[k])
+        self.physics.advance(drive)
 
     def _note_watchdog_stops(self) -> None:
         """Report each robot that its watchdog has newly stopped."""

@@ -85,6 +85,11 @@ class RigPhysics:
 
     def step(self) -> None:
         """Advance one fixed step: the MCU's velocity loop, then the motors and wheels."""
+        self.advance(self.loop_drive())
+
+    def loop_drive(self) -> Array:
+        """The Python model's velocity loop for the next step: the drive [m/s], shape (n, 3),
+        from the encoder now and each reference at the step's end (zero while disabled)."""
         hw = self.hardware
         h = self.h
         counts = self.encoder()
@@ -99,8 +104,15 @@ class RigPhysics:
         speed = np.linalg.norm(drive, axis=1, keepdims=True)
         scale = np.minimum(1.0, hw.max_speed / np.maximum(speed, 1e-300))
         self.limited = scale[:, 0] < 1.0
-        drive = np.where(self.enabled[:, None], drive * scale, 0.0)
+        result: Array = np.where(self.enabled[:, None], drive * scale, 0.0)
+        return result
+
+    def advance(self, drive: Array) -> None:
+        """One fixed step of the motors and wheels under ``drive`` [m/s], shape (n, 3), from
+        whichever velocity loop computed it."""
+        hw = self.hardware
+        h = self.h
         pull = hw.back_drive * self.true_force()
         self.velocity += (h / hw.motor_time_constant) * (drive - pull - self.velocity)
         self.position += self.velocity * h
-        self.time = end
+        self.time += h
