@@ -29,8 +29,8 @@ $(BUILD)/libcohesive_fw.so: $(CORE) cohesive_sil.c *.h | $(BUILD)
 	$(CC) $(WARN) -O2 -fPIC -shared -o $@ $(CORE) cohesive_sil.c -lm
 
 # The core for a Cortex-M4F, warnings as errors; `make size` prints its flash and RAM.
-M4 = -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16 -Os -ffunction-sections \
-     -fdata-sections
+M4 = -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16 -Os -fno-math-errno \
+     -ffunction-sections -fdata-sections -fcallgraph-info=su
 m4: $(BUILD)/m4/libcohesive.a
 $(BUILD)/m4/libcohesive.a: $(CORE) cohesive_run.c *.h
 	mkdir -p $(BUILD)/m4

@@ -16,17 +16,13 @@ static int32_t since(uint32_t now, uint32_t then)
 
 static void emit(cfw *fw, cl_frame *f, cfw_out *out)
 {
-    uint8_t wire[CL_WIRE_MAX];
-    size_t n;
     f->seq = fw->seq;
     fw->seq = (uint16_t)(fw->seq + 1u); /* Q1 */
-    n = cl_encode(f, CL_LINK_VERSION, wire);
-    if (out->len + n > out->cap) {
+    if (out->cap - out->len < cl_wire_bound(f)) {
         out->lost++;
         return;
     }
-    memcpy(out->buf + out->len, wire, n);
-    out->len += n;
+    out->len += cl_encode(f, CL_LINK_VERSION, out->buf + out->len);
 }
 
 static void error_text(cfw *fw, uint8_t code, const char *text, cfw_out *out)
@@ -36,7 +32,7 @@ static void error_text(cfw *fw, uint8_t code, const char *text, cfw_out *out)
     f.type = CL_ERROR;
     f.u.error.code = code;
     f.u.error.text_len = (uint8_t)(n > CL_ERROR_TEXT ? CL_ERROR_TEXT : n);
-    memcpy(f.u.error.text, text, f.u.error.text_len);
+    f.u.error.text = (const uint8_t *)text;
     emit(fw, &f, out);
 }
 
@@ -207,16 +203,18 @@ static const char *why(enum cl_status status)
     }
 }
 
-static void frame(cfw *fw, const uint8_t *raw, size_t len, uint32_t now, cfw_out *out)
+/* One frame from the splitter, decoded in its buffer. */
+static void frame(cfw *fw, uint8_t *buf, size_t len, uint32_t now, cfw_out *out)
 {
     cl_frame f;
     enum cl_status status;
-    int asked = cl_asked_version(raw, len);
-    if (asked >= 0 && asked != (int)CL_LINK_VERSION) { /* H3 */
+    int n = cl_unframe(buf, len);
+    if (n >= 0 && cl_asked_version(buf, (size_t)n) >= 0
+        && cl_asked_version(buf, (size_t)n) != (int)CL_LINK_VERSION) { /* H3 */
         error_text(fw, CL_E_UNSUPPORTED_VERSION, "speaks 2", out);
         return;
     }
-    status = cl_decode(raw, len, &f);
+    status = n < 0 ? (enum cl_status)(-n) : cl_parse(buf, (size_t)n, &f);
     if (status != CL_OK) { /* F2 */
         fw->bad_frames++;
         error_limited(fw, CL_E_BAD_FRAME, why(status), now, out);

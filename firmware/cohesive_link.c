@@ -119,13 +119,24 @@ static int payload_size(uint8_t type)
     }
 }
 
+size_t cl_wire_bound(const cl_frame *f)
+{
+    int size = payload_size(f->type);
+    size_t n;
+    if (size < 0 || (f->type == CL_ERROR && f->u.error.text_len > CL_ERROR_TEXT)) {
+        return 0;
+    }
+    n = HEADER + (size_t)size + (f->type == CL_ERROR ? f->u.error.text_len : 0u) + CRC;
+    return n + n / 254u + 2u; /* one COBS code per 254 bytes, the first, and the delimiter */
+}
+
 size_t cl_encode(const cl_frame *f, uint8_t version, uint8_t *out)
 {
-    uint8_t raw[HEADER + 1u + CL_ERROR_TEXT + CRC];
+    uint8_t *raw = out + 1; /* built one byte on, then COBS-encoded in place */
     uint8_t *p = raw + HEADER;
     size_t n, i;
     int size = payload_size(f->type);
-    if (size < 0 || (f->type == CL_ERROR && f->u.error.text_len > CL_ERROR_TEXT)) {
+    if (cl_wire_bound(f) == 0) {
         return 0;
     }
     raw[0] = version;
@@ -170,7 +181,9 @@ size_t cl_encode(const cl_frame *f, uint8_t version, uint8_t *out)
     case CL_HEARTBEAT: put32(p, f->u.heartbeat_time_us); break;
     default: /* CL_ERROR */
         p[0] = f->u.error.code;
-        memcpy(p + 1, f->u.error.text, f->u.error.text_len);
+        if (f->u.error.text_len > 0) {
+            memcpy(p + 1, f->u.error.text, f->u.error.text_len);
+        }
         size += f->u.error.text_len;
         break;
     }
@@ -181,26 +194,32 @@ size_t cl_encode(const cl_frame *f, uint8_t version, uint8_t *out)
     return n + 1;
 }
 
-enum cl_status cl_decode(const uint8_t *in, size_t len, cl_frame *f)
+int cl_unframe(uint8_t *buf, size_t len)
 {
-    uint8_t raw[CL_MAX_ENCODED];
-    const uint8_t *p = raw + HEADER;
-    size_t n, payload, i;
-    int got, size;
+    int got;
+    size_t n;
     if (len > CL_MAX_ENCODED) {
-        return CL_BAD_SIZE; /* it decodes to more than CL_MAX_FRAME bytes, if at all */
+        return -(int)CL_BAD_SIZE; /* it decodes to more than CL_MAX_FRAME bytes, if at all */
     }
-    got = cl_cobs_decode(in, len, raw, sizeof raw);
+    got = cl_cobs_decode(buf, len, buf, len);
     if (got < 0) {
-        return CL_BAD_COBS;
+        return -(int)CL_BAD_COBS;
     }
     n = (size_t)got;
     if (n < HEADER + CRC || n > CL_MAX_FRAME) {
-        return CL_BAD_SIZE;
+        return -(int)CL_BAD_SIZE;
     }
-    if (cl_crc16(raw, n - CRC) != get16(raw + n - CRC)) {
-        return CL_BAD_CRC;
+    if (cl_crc16(buf, n - CRC) != get16(buf + n - CRC)) {
+        return -(int)CL_BAD_CRC;
     }
+    return got;
+}
+
+enum cl_status cl_parse(const uint8_t *raw, size_t n, cl_frame *f)
+{
+    const uint8_t *p = raw + HEADER;
+    size_t payload = n - HEADER - CRC, i;
+    int size;
     if (raw[0] != CL_LINK_VERSION) {
         return CL_BAD_VERSION;
     }
@@ -208,7 +227,6 @@ enum cl_status cl_decode(const uint8_t *in, size_t len, cl_frame *f)
     if (size < 0) {
         return CL_BAD_TYPE;
     }
-    payload = n - HEADER - CRC;
     if (raw[1] == CL_ERROR ? (payload < 1 || payload > 1 + CL_ERROR_TEXT)
                            : payload != (size_t)size) {
         return CL_BAD_LENGTH;
@@ -255,23 +273,21 @@ enum cl_status cl_decode(const uint8_t *in, size_t len, cl_frame *f)
     default: /* CL_ERROR */
         f->u.error.code = p[0];
         f->u.error.text_len = (uint8_t)(payload - 1);
-        memcpy(f->u.error.text, p + 1, payload - 1);
+        f->u.error.text = p + 1;
         break;
     }
     return CL_OK;
 }
 
-int cl_asked_version(const uint8_t *in, size_t len)
+enum cl_status cl_decode(uint8_t *buf, size_t len, cl_frame *f)
 {
-    uint8_t raw[CL_MAX_ENCODED];
-    int got = len > CL_MAX_ENCODED ? -1 : cl_cobs_decode(in, len, raw, sizeof raw);
-    if (got <= (int)(HEADER + CRC)) {
-        return -1;
-    }
-    if (cl_crc16(raw, (size_t)got - CRC) != get16(raw + got - CRC) || raw[1] != CL_HELLO) {
-        return -1;
-    }
-    return raw[HEADER];
+    int n = cl_unframe(buf, len);
+    return n < 0 ? (enum cl_status)(-n) : cl_parse(buf, (size_t)n, f);
+}
+
+int cl_asked_version(const uint8_t *raw, size_t n)
+{
+    return n > HEADER + CRC && raw[1] == CL_HELLO ? raw[HEADER] : -1;
 }
 
 void cl_splitter_init(cl_splitter *s)

@@ -85,8 +85,8 @@ typedef struct {
 
 typedef struct {
     uint8_t code;
-    uint8_t text_len; /* 0 ... CL_ERROR_TEXT */
-    uint8_t text[CL_ERROR_TEXT];
+    uint8_t text_len;     /* 0 ... CL_ERROR_TEXT */
+    const uint8_t *text;  /* UTF-8; a decoded frame's points into the buffer it was decoded in */
 } cl_error;
 
 typedef struct {
@@ -106,23 +106,35 @@ typedef struct {
 /* CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, no reflection, no final xor). */
 uint16_t cl_crc16(const uint8_t *data, size_t len);
 
-/* COBS-encode len bytes into out (room for len + len/254 + 1); returns the encoded length. */
+/* COBS-encode len bytes into out (room for len + len/254 + 1); returns the encoded length.
+ * In place when in is out + 1 and len is under 254, as for every frame of the link. */
 size_t cl_cobs_encode(const uint8_t *in, size_t len, uint8_t *out);
 
-/* COBS-decode one frame (no delimiter) into out of cap bytes; returns the decoded length, or
- * -1 for a bad encoding or a result longer than cap. */
+/* COBS-decode one frame (no delimiter) into out of cap bytes, which may be in itself; returns
+ * the decoded length, or -1 for a bad encoding or a result longer than cap. */
 int cl_cobs_decode(const uint8_t *in, size_t len, uint8_t *out, size_t cap);
 
-/* Encode frame f with f->seq and header version into out (CL_WIRE_MAX bytes), delimiter
- * included; returns the bytes written, 0 for an unknown type or an overlong error text. */
+/* Encode frame f with f->seq and header version into out (cl_wire_bound(f) bytes, at most
+ * CL_WIRE_MAX), delimiter included; returns the bytes written, 0 for an unknown type or an
+ * overlong error text. */
 size_t cl_encode(const cl_frame *f, uint8_t version, uint8_t *out);
 
-/* Decode one COBS frame without its delimiter into f (F2). */
-enum cl_status cl_decode(const uint8_t *in, size_t len, cl_frame *f);
+/* The most bytes cl_encode writes for f (delimiter included), 0 for a type it cannot encode. */
+size_t cl_wire_bound(const cl_frame *f);
 
-/* The version a Hello asks for (H3): an intact frame of type 0x01 with a payload, whatever
- * its header version and length; -1 for anything else. */
-int cl_asked_version(const uint8_t *in, size_t len);
+/* COBS-decode one frame without its delimiter in place and check its size and CRC: the
+ * decoded length (header, payload and CRC) now at the start of buf, or minus a cl_status. */
+int cl_unframe(uint8_t *buf, size_t len);
+
+/* The fields of an unframed frame of n bytes (F2): its version, type and payload length. */
+enum cl_status cl_parse(const uint8_t *raw, size_t n, cl_frame *f);
+
+/* cl_unframe then cl_parse: decodes buf in place (an Error's text points into it). */
+enum cl_status cl_decode(uint8_t *buf, size_t len, cl_frame *f);
+
+/* The version a Hello asks for (H3), from an unframed frame of n bytes: one of type 0x01 with
+ * a payload, whatever its header version and length; -1 for anything else. */
+int cl_asked_version(const uint8_t *raw, size_t n);
 
 /* Cuts a byte stream into frames at each delimiter (F1, F3): a run longer than
  * CL_MAX_ENCODED without a delimiter is dropped up to the next one and counted once. */

@@ -15,7 +15,9 @@ void cfw_start(cfw_runner *run, const cfw_config *cfg)
 void cfw_poll(cfw_runner *run)
 {
     cfw *fw = &run->fw;
-    uint8_t in[64], reply[2 * CL_WIRE_MAX];
+    /* The replies to 16 bytes fit in 128: two Hellos at most end in them (two Capabilities,
+     * 72 bytes), with one Error 1 (46); a report is 38. A reply that does not fit is dropped. */
+    uint8_t in[16], reply[128];
     cfw_out out;
     size_t n;
     uint32_t period = 1000000u / fw->cfg.loop_rate_hz;

@@ -84,13 +84,16 @@ static size_t random_frame(uint8_t *wire)
         break;
     case CL_STOP: f.u.stop_mode = (uint8_t)(rnd() % 4 ? 0 : rnd()); break;
     case CL_HEARTBEAT: f.u.heartbeat_time_us = rnd(); break;
-    default:
+    default: {
+        static uint8_t text[CL_ERROR_TEXT];
         f.u.error.code = (uint8_t)rnd();
         f.u.error.text_len = (uint8_t)(rnd() % (CL_ERROR_TEXT + 1));
         for (i = 0; i < f.u.error.text_len; i++) {
-            f.u.error.text[i] = (uint8_t)rnd();
+            text[i] = (uint8_t)rnd();
         }
+        f.u.error.text = text;
         break;
+    }
     }
     return cl_encode(&f, CL_LINK_VERSION, wire);
 }
@@ -123,9 +126,18 @@ static size_t mutated(uint8_t *buf)
 /* Decode one input: decoded (and then it encodes back to itself) or rejected. */
 static void decode_one(const uint8_t *in, size_t n)
 {
+    static uint8_t copy[2 * CL_WIRE_MAX];
     cl_frame f;
     uint8_t again[CL_WIRE_MAX];
-    enum cl_status status = cl_decode(in, n, &f);
+    enum cl_status status;
+    int raw;
+    memcpy(copy, in, n);
+    raw = cl_unframe(copy, n);
+    if (raw >= 0) {
+        (void)cl_asked_version(copy, (size_t)raw);
+    }
+    memcpy(copy, in, n);
+    status = cl_decode(copy, n, &f);
     if (status == CL_OK) {
         size_t m = cl_encode(&f, CL_LINK_VERSION, again);
         decoded++;
@@ -137,7 +149,6 @@ static void decode_one(const uint8_t *in, size_t n)
     } else {
         rejected++;
     }
-    (void)cl_asked_version(in, n);
 }
 
 static void check_output(const uint8_t *out, size_t len)
@@ -236,14 +247,17 @@ int main(int argc, char **argv)
             decode_one(buf, n);
             inputs++;
             break;
-        case 1:
+        case 1: {
+            static uint8_t copy[CL_WIRE_MAX];
             n = random_frame(buf) - 1;
-            if (cl_decode(buf, n, &(cl_frame){0}) != CL_OK) {
+            memcpy(copy, buf, n);
+            if (cl_decode(copy, n, &(cl_frame){0}) != CL_OK) {
                 finding("a valid frame is rejected");
             }
             decode_one(buf, n);
             inputs++;
             break;
+        }
         case 2:
             decode_one(buf, mutated(buf));
             inputs++;

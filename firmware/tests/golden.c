@@ -120,11 +120,13 @@ static int parse(char *words, cl_frame *f)
         break;
     case CL_STOP: f->u.stop_mode = (uint8_t)strtoul(w[3], NULL, 10); break;
     case CL_HEARTBEAT: f->u.heartbeat_time_us = (uint32_t)strtoul(w[3], NULL, 10); break;
-    default:
+    default: {
+        static uint8_t text[CL_ERROR_TEXT];
         f->u.error.code = (uint8_t)strtoul(w[3], NULL, 10);
-        f->u.error.text_len =
-            strcmp(w[4], "-") == 0 ? 0 : (uint8_t)unhex(w[4], f->u.error.text, CL_ERROR_TEXT);
+        f->u.error.text_len = strcmp(w[4], "-") == 0 ? 0 : (uint8_t)unhex(w[4], text, sizeof text);
+        f->u.error.text = text;
         break;
+    }
     }
     return 1;
 }
