@@ -1,6 +1,6 @@
-"""Shared fixtures: run the ``cohesive`` command in-process, and write scenario files. Every
-agent a test starts keeps its black-box log in a folder of the test session's, not in the
-user's state folder."""
+"""Shared fixtures: run the ``cohesive`` command in-process, write scenario files, and run a
+test against each firmware the emulator plays. Every agent a test starts keeps its black-box
+log in a folder of the test session's, not in the user's state folder."""
 
 from __future__ import annotations
 
@@ -40,6 +40,14 @@ def _robot_logs_in_a_temporary_folder(tmp_path_factory: pytest.TempPathFactory) 
         del os.environ["STATE_DIRECTORY"]
     else:
         os.environ["STATE_DIRECTORY"] = previous
+
+
+@pytest.fixture(params=["python", "c"])
+def firmware_kind(request: pytest.FixtureRequest) -> str:
+    """The emulator's MCU code (``cohesive emulate --firmware``): the Python model, then the
+    reference firmware in C; a test taking it runs against both."""
+    kind: str = request.param
+    return kind
 
 
 @pytest.fixture

@@ -1,11 +1,12 @@
-"""``cohesive conformance`` against the emulator's firmware model, through the real command: the
-model passes every rule that binds the MCU in docs/serial-protocol.md, and the tool checks each
-of them (the rule numbers it reports are the document's MCU rules, read from the document); a
-version-1 variant fails H4; and a port that is not an emulator's is refused without --yes before
-anything is sent to it. The emulator runs in this process under SCHED_FIFO, but the virtual
-machine's host can still stall it past the rules' timing (a report every 5 ms, within 2.5 ms):
-a run that fails a rule while the emulator's loop fell more than SLACK behind, or while the host
-stalled this process, is run again (``unstalled`` of tests/runtime.py)."""
+"""``cohesive conformance`` against the emulator's firmware, through the real command: the Python
+model and the reference firmware in C each pass every rule that binds the MCU in
+docs/serial-protocol.md, and the tool checks each of them (the rule numbers it reports are the
+document's MCU rules, read from the document); a version-1 variant fails H4; and a port that is
+not an emulator's is refused without --yes before anything is sent to it. The emulator runs in
+this process under SCHED_FIFO, but the virtual machine's host can still stall it past the rules'
+timing (a report every 5 ms, within 2.5 ms): a run that fails a rule while the emulator's loop
+fell more than SLACK behind, or while the host stalled this process, is run again (``unstalled``
+of tests/runtime.py)."""
 
 from __future__ import annotations
 
@@ -38,9 +39,11 @@ def _mcu_rules() -> set[str]:
 
 
 @contextmanager
-def _emulated(tmp_path: Path, rig: Rig | None = None) -> Iterator[Emulator]:
+def _emulated(
+    tmp_path: Path, rig: Rig | None = None, firmware: str = "python"
+) -> Iterator[Emulator]:
     with rt_priority_for_new_threads(RT_PRIORITY), Emulator(
-        SCENARIO, ["r1"], tmp_path / "ports", rig, seed=1
+        SCENARIO, ["r1"], tmp_path / "ports", rig, seed=1, firmware=firmware
     ) as emulator:  # fmt: skip
         yield emulator
 
@@ -57,11 +60,11 @@ def _conformance(*args: str) -> tuple[int, Any, str]:
     )
 
 
-def test_the_emulated_firmware_passes_every_rule(tmp_path: Path) -> None:
+def test_the_emulated_firmware_passes_every_rule(tmp_path: Path, firmware_kind: str) -> None:
     attempts = iter(range(ATTEMPTS))
 
     def attempt() -> tuple[int, Any, str, float]:
-        with _emulated(tmp_path / str(next(attempts))) as emulator:
+        with _emulated(tmp_path / str(next(attempts)), firmware=firmware_kind) as emulator:
             code, result, err = _conformance("--port", str(emulator.ports["r1"]), "--json")
             return code, result, err, 1e3 * emulator.stats().latest
 

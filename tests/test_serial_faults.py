@@ -2,7 +2,8 @@
 truncated frames, the emulator going silent (SIGSTOP), and its port disappearing (kill -9).
 Each time the agent stops the robot within 2 δt and reports the fault; nothing crashes. When
 the same MCU's link comes back it resumes; a new MCU (a new handshake) keeps the robot stopped
-until it is re-homed, and then it reports where the robot is from its new home."""
+until it is re-homed, and then it reports where the robot is from its new home. Each runs
+against the emulator's Python firmware model and against the reference firmware in C."""
 
 from __future__ import annotations
 
@@ -56,10 +57,10 @@ class SpyDriver(SerialDriver):
         super().stop()
 
 
-def _emulator(links: Path) -> subprocess.Popen[str]:
+def _emulator(links: Path, firmware: str) -> subprocess.Popen[str]:
     process = subprocess.Popen(
         [sys.executable, "-m", "cohesive.cli", "emulate", SCENARIO_PATH, "--robots", ROBOT,
-         "--links", str(links), "--seed", "1"],
+         "--links", str(links), "--seed", "1", "--firmware", firmware],
         stdout=subprocess.PIPE, text=True,
     )  # fmt: skip
     assert process.stdout is not None
@@ -113,9 +114,9 @@ def _resumed(transport: MemoryTransport, since: float) -> bool:
 
 @stall_retried
 def test_garbage_is_counted_and_truncated_frames_stop_the_robot_until_they_end(
-    tmp_path: Path,
+    tmp_path: Path, firmware_kind: str
 ) -> None:
-    emulator = _emulator(tmp_path / "robot")
+    emulator = _emulator(tmp_path / "robot", firmware_kind)
     line = FaultyLine(tmp_path / "robot" / ROBOT, tmp_path / "agent-port")
     try:
         with _agent(tmp_path / "agent-port") as (loop, transport, driver):
@@ -154,8 +155,10 @@ def test_garbage_is_counted_and_truncated_frames_stop_the_robot_until_they_end(
 
 
 @stall_retried
-def test_a_silent_emulator_stops_the_robot_and_it_resumes(tmp_path: Path) -> None:
-    emulator = _emulator(tmp_path)
+def test_a_silent_emulator_stops_the_robot_and_it_resumes(
+    tmp_path: Path, firmware_kind: str
+) -> None:
+    emulator = _emulator(tmp_path, firmware_kind)
     try:
         with _agent(tmp_path / ROBOT) as (_loop, transport, driver):
             _wait_for(lambda: _resumed(transport, 0.0), 5, "the loop to run")
@@ -199,10 +202,10 @@ def _move_and_settle(
 
 @stall_retried
 def test_a_killed_emulator_is_a_fault_and_its_successor_waits_for_a_rehome(
-    tmp_path: Path,
+    tmp_path: Path, firmware_kind: str
 ) -> None:
     agent_port = tmp_path / "port"  # what the agent opens: a link we point at each emulator
-    emulator = _emulator(tmp_path / "first")
+    emulator = _emulator(tmp_path / "first", firmware_kind)
     agent_port.symlink_to(tmp_path / "first" / ROBOT)
     successor: subprocess.Popen[str] | None = None
     try:
@@ -219,7 +222,7 @@ def test_a_killed_emulator_is_a_fault_and_its_successor_waits_for_a_rehome(
             assert min(t for t in driver.stops if t > killed) - killed <= 2 * DT
             time.sleep(0.5)
             assert _faulted(transport, time.monotonic() - 0.1) is not None  # still stopped
-            successor = _emulator(tmp_path / "second")
+            successor = _emulator(tmp_path / "second", firmware_kind)
             # The successor's robot is not where the first one left it: pushed 1.5 cm along y
             # while the agent was away. Its encoder counts from its own power-up, so the home
             # the agent took on the first robot means nothing here.

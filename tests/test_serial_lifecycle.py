@@ -3,7 +3,9 @@ the middle of a trial stops the robot until it is re-homed; firmware of another 
 refused in one line naming both versions (rule H4 of docs/serial-protocol.md); the caller's
 reads and waits feed the MCU's watchdog, and nothing else does; ``connect`` after ``close``
 works; an unexpected error on the port's thread is counted, reported and followed by a
-reconnect, which keeps the home when the MCU's boot id is the same (R2)."""
+reconnect, which keeps the home when the MCU's boot id is the same (R2). The restart, the
+watchdog and ``connect`` after ``close`` run against the emulator's Python firmware model and
+against the reference firmware in C."""
 
 from __future__ import annotations
 
@@ -56,10 +58,12 @@ def _wait_for(condition: Callable[[], bool], timeout: float, what: str) -> None:
 
 
 @contextmanager
-def _emulated(tmp_path: Path, variant: FirmwareVariant | None = None) -> Iterator[Emulator]:
+def _emulated(
+    tmp_path: Path, variant: FirmwareVariant | None = None, firmware: str = "python"
+) -> Iterator[Emulator]:
     rig = Rig(firmware=variant or FirmwareVariant())
     with rt_priority_for_new_threads(RT_PRIORITY), Emulator(
-        SCENARIO, [ROBOT, "r2"], tmp_path, rig, seed=2
+        SCENARIO, [ROBOT, "r2"], tmp_path, rig, seed=2, firmware=firmware
     ) as emulator:  # fmt: skip
         yield emulator
 
@@ -70,8 +74,13 @@ def _driver(emulator: Emulator, dropped: Counter[str] | None = None) -> SerialDr
 
 
 @stall_retried
-def test_an_mcu_restart_mid_trial_stops_the_robot_until_it_is_rehomed(tmp_path: Path) -> None:
-    with _emulated(tmp_path) as emulator, rt_priority_for_new_threads(RT_PRIORITY):
+def test_an_mcu_restart_mid_trial_stops_the_robot_until_it_is_rehomed(
+    tmp_path: Path, firmware_kind: str
+) -> None:
+    with (
+        _emulated(tmp_path, firmware=firmware_kind) as emulator,
+        rt_priority_for_new_threads(RT_PRIORITY),
+    ):
         dropped: Counter[str] = Counter()
         transport = MemoryTransport()
         driver = _driver(emulator, dropped)
@@ -184,9 +193,9 @@ def test_the_emulated_version_1_firmware_is_refused(tmp_path: Path) -> None:
 
 @stall_retried
 def test_reads_and_rehome_feed_the_watchdog_and_a_stalled_caller_lets_it_trip(
-    tmp_path: Path,
+    tmp_path: Path, firmware_kind: str
 ) -> None:
-    with _emulated(tmp_path) as emulator, _driver(emulator) as driver:
+    with _emulated(tmp_path, firmware=firmware_kind) as emulator, _driver(emulator) as driver:
         firmware = emulator.firmware[0]
         driver.command(np.zeros(3), 0.0)  # the first command arms the motors
         _wait_for(lambda: not firmware.watchdog_tripped, 1, "the first command")
@@ -203,8 +212,8 @@ def test_reads_and_rehome_feed_the_watchdog_and_a_stalled_caller_lets_it_trip(
 
 
 @stall_retried
-def test_connect_after_close_starts_afresh(tmp_path: Path) -> None:
-    with _emulated(tmp_path) as emulator:
+def test_connect_after_close_starts_afresh(tmp_path: Path, firmware_kind: str) -> None:
+    with _emulated(tmp_path, firmware=firmware_kind) as emulator:
         driver = _driver(emulator)
         for _ in range(2):
             driver.connect()

@@ -288,6 +288,9 @@ class Emulator:
                 skip = behind - h
                 self._start += skip
                 self._skipped += skip
+                for firmware in self.firmware:
+                    if isinstance(firmware, NativeFirmware):
+                        firmware.skip(skip)
             for _ in range(int((time.monotonic() - self._start - self.physics.time) / h)):
                 self._tick()  # at most MAX_CATCH_UP of steps: the ptys are served after them
             self._serve(self._start + self.physics.time + h - time.monotonic())

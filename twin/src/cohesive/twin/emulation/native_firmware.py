@@ -3,10 +3,14 @@ place of the Python model ``cohesive.twin.emulation.firmware``: the same robot, 
 interface, but its frames, velocity loop, watchdog and reports come from the compiled code a
 board runs. Loaded with ctypes from the library ``native_build`` makes.
 
-The C core keeps its own microsecond clock from its power-up; here it is the physics time since
-this MCU powered up, so that its receipts, ramps and reports line up with the physics as the
-Python model's do. Its loop runs in ``control``, once per physics step, before the step, with
-the encoder at the step's start and the reference at its end. One thread calls it.
+The C core keeps one microsecond clock from its power-up, for its receipts, ramps, watchdog and
+report stamps. Here it is the physics time since this MCU powered up plus the stalls the
+emulator skipped since then (``skip``): like a real MCU's, and like the Python model's report
+stamps, it counts through a stall of the emulator's process, so that a stall looks to the host
+like a link that went quiet, not like a clock that stopped. (The Python model runs its ramps and
+watchdog on physics time, which skips the stall.) Its loop runs in ``control``, once per physics
+step, before the step, with the encoder at the step's start and the reference at its end. One
+thread calls it.
 """
 
 from __future__ import annotations
@@ -153,6 +157,10 @@ class NativeFirmware:
         self._view = View()
         self._set_counts(physics.encoder()[index])
         self._lib.cfw_init(self._state, ctypes.byref(self._config), 0, self._counts)
+
+    def skip(self, seconds: float) -> None:
+        """The emulator skipped ``seconds`` of physics after a stall: the clock counts them."""
+        self._born -= seconds
 
     def _clock(self, time: float) -> int:
         """The core's clock at physics ``time`` [µs, wrapping at 2³²]."""
