@@ -19,6 +19,10 @@
 
 #include "cohesive_link.h"
 
+#ifdef __cplusplus
+extern "C" {
+#endif
+
 typedef struct {
     uint8_t axes;              /* axis mask driven and sensed: bit 0 x, 1 y, 2 z */
     uint16_t loop_rate_hz;     /* rate at which cfw_control is called [Hz] */
@@ -97,5 +101,9 @@ void cfw_reference(const cfw *fw, uint32_t now, float reference[3]);
 
 /* The status bits a report at now [us] carries (S5). */
 uint16_t cfw_status(const cfw *fw, uint32_t now);
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif

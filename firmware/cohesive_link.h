@@ -6,6 +6,10 @@
 #include <stddef.h>
 #include <stdint.h>
 
+#ifdef __cplusplus
+extern "C" {
+#endif
+
 #define CL_LINK_VERSION 2u
 #define CL_MAX_FRAME 256u   /* longest decoded frame a receiver accepts [bytes] (F3) */
 #define CL_MAX_ENCODED 258u /* longest COBS run of a CL_MAX_FRAME frame [bytes] */
@@ -153,5 +157,9 @@ enum cl_split {
 
 void cl_splitter_init(cl_splitter *s);
 enum cl_split cl_splitter_push(cl_splitter *s, uint8_t byte);
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif

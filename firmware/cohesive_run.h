@@ -5,6 +5,10 @@
 
 #include "cohesive_fw.h"
 
+#ifdef __cplusplus
+extern "C" {
+#endif
+
 typedef struct {
     cfw fw;
     uint32_t next_tick; /* when the next loop period begins [us] */
@@ -16,5 +20,9 @@ void cfw_start(cfw_runner *run, const cfw_config *cfg);
 /* Serve received bytes and, when a loop period is due, run one period: read the sensors,
  * the watchdog and a report when due (cfw_tick), then the motor drive (cfw_control). */
 void cfw_poll(cfw_runner *run);
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif

@@ -28,11 +28,19 @@
 #include <stddef.h>
 #include <stdint.h>
 
+#ifdef __cplusplus
+extern "C" {
+#endif
+
 uint32_t hal_micros(void);
 void hal_encoder(int32_t counts[3]);
 void hal_load_cell(float force[3]);
 void hal_motor(const float velocity[3]);
 size_t hal_serial_read(uint8_t *buf, size_t cap);
 void hal_serial_write(const uint8_t *buf, size_t len);
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif
