@@ -70,6 +70,8 @@ def _script() -> list[tuple[int, bytes]]:
             duration = 0  # holds (V3)
         if k == 30:
             velocity = (math.nan, 0.0, 0.0)  # refused (V4)
+        if k == 39:
+            duration = 300_000  # still running when the silence trips the watchdog (W2)
         out.append((t, encode_frame(VelocityCommand(velocity, duration), next(seq))))
         if k == 50:
             out.append((t + 5_000, b"\x05\x01\x02\x03\x04\x00"))  # a bad frame (F2)
