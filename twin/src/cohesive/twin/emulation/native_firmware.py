@@ -20,10 +20,11 @@ from functools import cache
 
 import numpy as np
 
+from cohesive.protocols.errors import UserError
 from cohesive.protocols.hardware import FirmwareVariant, Hardware
 from cohesive.protocols.serial_link import LINK_VERSION, ForceUnit
 from cohesive.twin.emulation.firmware import axis_mask
-from cohesive.twin.emulation.native_build import FirmwareBuildError, library
+from cohesive.twin.emulation.native_build import library
 from cohesive.twin.emulation.physics import Array, RigPhysics
 
 OUT_CAPACITY = 1 << 16
@@ -106,7 +107,7 @@ def load() -> ctypes.CDLL:
 class NativeFirmware:
     """Robot ``index`` of ``physics`` running the C firmware, powered up where the robot is now;
     the arguments are the Python model's (``Firmware``). The C core speaks link version 2 only
-    (``FirmwareBuildError`` for a variant of another one)."""
+    (``UserError`` for a rig's variant of another one)."""
 
     def __init__(
         self,
@@ -118,7 +119,7 @@ class NativeFirmware:
     ) -> None:
         variant = variant or FirmwareVariant()
         if variant.link_version != LINK_VERSION:
-            raise FirmwareBuildError(
+            raise UserError(
                 f"[firmware] link_version = {variant.link_version}: the C firmware speaks "
                 f"version {LINK_VERSION} only; use --firmware python for that variant"
             )

@@ -1,15 +1,18 @@
-"""How `cohesive emulate --firmware c` gets the C firmware's shared library: built on first use
-into the cache folder (XDG_CACHE_HOME/cohesive/firmware), found there the next time, and without
-a compiler one line saying what to install, exit code 2."""
+"""`--firmware c` on the command line: `cohesive emulate` builds the C firmware's shared library
+on first use into the cache folder (XDG_CACHE_HOME/cohesive/firmware) and finds it there the
+next time; without a compiler, and for what the C firmware cannot play, one line and exit code
+2; `cohesive up` takes it only with --emulate."""
 
 from __future__ import annotations
 
 import os
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from cohesive.twin.emulation.native_build import LIBRARY
+from tests.conftest import Outcome
 
 
 def _emulate(env: dict[str, str], links: Path) -> tuple[bool, int, str]:
@@ -48,3 +51,24 @@ def test_no_compiler_is_one_line_naming_what_to_install(tmp_path: Path) -> None:
         "which is not installed: install a C compiler (Debian/Ubuntu: apt-get install gcc), or "
         "use --firmware python"
     ]
+
+
+def test_a_version_1_rig_with_the_c_firmware_is_one_line(tmp_path: Path) -> None:
+    rig = tmp_path / "rig.toml"
+    rig.write_text("[firmware]\nlink_version = 1\n", encoding="utf-8")
+    process = subprocess.run(
+        [sys.executable, "-m", "cohesive.cli", "emulate", "scenarios/paper.toml", "--robots",
+         "r1", "--links", str(tmp_path / "ports"), "--firmware", "c", "--rig", str(rig)],
+        capture_output=True, text=True, timeout=30,
+    )  # fmt: skip
+    assert process.returncode == 2
+    assert process.stderr.splitlines() == [
+        "cohesive emulate: error: [firmware] link_version = 1: the C firmware speaks version 2 "
+        "only; use --firmware python for that variant"
+    ]
+
+
+def test_up_takes_the_firmware_only_with_emulate(cohesive: Callable[..., Outcome]) -> None:
+    done = cohesive("up", "scenarios/paper.toml", "--clock", "lockstep", "--firmware", "c")
+    assert done.code == 2
+    assert done.err.splitlines() == ["cohesive up: error: --firmware c is for --emulate"]
