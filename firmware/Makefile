@@ -4,6 +4,8 @@ CC ?= cc
 ARM_CC ?= arm-none-eabi-gcc
 ARM_SIZE ?= arm-none-eabi-size
 WARN = -std=c99 -Wall -Wextra -Werror -pedantic
+# The core also builds clean of implicit conversions and of float promoted to double.
+STRICT = $(WARN) -Wshadow -Wconversion -Wdouble-promotion
 CORE = cohesive_link.c cohesive_fw.c
 BUILD ?= build
 
@@ -17,16 +19,16 @@ $(BUILD):
 # Host static library of the core and the main loop (link it with your hal.h implementation).
 static: $(BUILD)/libcohesive.a
 $(BUILD)/libcohesive.a: $(CORE) cohesive_run.c *.h | $(BUILD)
-	$(CC) $(WARN) -O2 -c cohesive_link.c -o $(BUILD)/cohesive_link.o
-	$(CC) $(WARN) -O2 -c cohesive_fw.c -o $(BUILD)/cohesive_fw.o
-	$(CC) $(WARN) -O2 -c cohesive_run.c -o $(BUILD)/cohesive_run.o
+	$(CC) $(STRICT) -O2 -c cohesive_link.c -o $(BUILD)/cohesive_link.o
+	$(CC) $(STRICT) -O2 -c cohesive_fw.c -o $(BUILD)/cohesive_fw.o
+	$(CC) $(STRICT) -O2 -c cohesive_run.c -o $(BUILD)/cohesive_run.o
 	ar rcs $@ $(BUILD)/cohesive_link.o $(BUILD)/cohesive_fw.o $(BUILD)/cohesive_run.o
 
 # The emulator's shared library: the same command cohesive.twin.emulation.native_build runs on
 # first use (it caches its own copy in ~/.cache/cohesive/firmware/).
 shared: $(BUILD)/libcohesive_fw.so
 $(BUILD)/libcohesive_fw.so: $(CORE) cohesive_sil.c *.h | $(BUILD)
-	$(CC) $(WARN) -O2 -fPIC -shared -o $@ $(CORE) cohesive_sil.c -lm
+	$(CC) $(STRICT) -O2 -fPIC -shared -o $@ $(CORE) cohesive_sil.c -lm
 
 # The core for a Cortex-M4F, warnings as errors; `make size` prints its flash and RAM.
 M4 = -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16 -Os -fno-math-errno \
@@ -34,9 +36,9 @@ M4 = -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16 -Os -fno-math-er
 m4: $(BUILD)/m4/libcohesive.a
 $(BUILD)/m4/libcohesive.a: $(CORE) cohesive_run.c *.h
 	mkdir -p $(BUILD)/m4
-	$(ARM_CC) $(WARN) $(M4) -c cohesive_link.c -o $(BUILD)/m4/cohesive_link.o
-	$(ARM_CC) $(WARN) $(M4) -c cohesive_fw.c -o $(BUILD)/m4/cohesive_fw.o
-	$(ARM_CC) $(WARN) $(M4) -c cohesive_run.c -o $(BUILD)/m4/cohesive_run.o
+	$(ARM_CC) $(STRICT) $(M4) -c cohesive_link.c -o $(BUILD)/m4/cohesive_link.o
+	$(ARM_CC) $(STRICT) $(M4) -c cohesive_fw.c -o $(BUILD)/m4/cohesive_fw.o
+	$(ARM_CC) $(STRICT) $(M4) -c cohesive_run.c -o $(BUILD)/m4/cohesive_run.o
 	arm-none-eabi-ar rcs $@ $(BUILD)/m4/cohesive_link.o $(BUILD)/m4/cohesive_fw.o \
 	  $(BUILD)/m4/cohesive_run.o
 

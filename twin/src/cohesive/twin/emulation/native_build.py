@@ -22,7 +22,9 @@ SOURCE_DIR = Path(__file__).resolve().parents[5] / "firmware"
 """The repository's firmware/ folder (the twin runs from its checkout)."""
 SOURCES = ("cohesive_link.c", "cohesive_fw.c", "cohesive_sil.c")
 HEADERS = ("cohesive_link.h", "cohesive_fw.h")
-FLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", "-Werror", "-pedantic")
+FLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", "-Werror", "-pedantic",
+         "-Wshadow", "-Wconversion", "-Wdouble-promotion")  # fmt: skip
+"""firmware/Makefile's: the core builds clean of implicit conversions and double promotion."""
 LIBRARY = "libcohesive_fw.so"
 
 
