@@ -133,6 +133,7 @@ static void velocity(cfw *fw, const cl_velocity *v, uint32_t now, cfw_out *out)
         if (!isfinite(v->velocity[i])) { /* V4 */
             fw->refused++;
             hold(fw, now);
+            fw->limited = 0;
             error_limited(fw, CL_E_COMMAND_REFUSED, "command refused: not finite", now, out);
             return;
         }
@@ -169,6 +170,7 @@ static void handle(cfw *fw, const cl_frame *f, uint32_t now, cfw_out *out)
         fw->estop = 0;
         fw->enabled = 1;
         hold(fw, now);
+        fw->limited = 0; /* S5: no command under way, none clamped */
         fw->tripped = 1; /* W1: armed again by the next command only */
         capabilities(fw, out);
         break;

@@ -1,8 +1,9 @@
 """The C firmware (firmware/cohesive_fw.c, through the emulator's binding) against the Python
 model it ports (cohesive.twin.emulation.firmware with the rig's own velocity loop), over a whole
-scripted trial of the paper's four robots: handshake, ramps that pre-empt each other, a clamped
-command, a zero-duration one, a NaN, heartbeats, a watchdog trip, Stop, an emergency stop that
-refuses commands until the next Hello, and a bad frame.
+scripted trial of the paper's four robots: handshake, ramps that pre-empt each other, clamped
+commands, a zero-duration one, a NaN and a Hello during a clamped one (each leaves the robot
+holding, bit 3 clear), heartbeats, a watchdog trip, Stop, an emergency stop that refuses
+commands until the next Hello, and a bad frame.
 
 The Python model runs the physics closed loop; the C firmware is fed the same inputs at the same
 instants (the encoder, the load cells, the host's bytes) and must give the same motor drive at
@@ -34,6 +35,7 @@ from cohesive.protocols.serial_link import (
     Heartbeat,
     Hello,
     SensorReport,
+    Status,
     Stop,
     VelocityCommand,
     decode_frame,
@@ -64,8 +66,10 @@ def _script() -> list[tuple[int, bytes]]:
             out.append((t - 15_000, encode_frame(Heartbeat(t), next(seq))))
         velocity = (0.03 * math.sin(k / 5), 0.01 * math.cos(k / 3), 0.004)
         duration = 45_000 if k % 4 else 20_000  # pre-empted, or holding before the next
-        if k == 20:
+        if k in (20, 29, 54):
             velocity = (0.08, 0.03, 0.0)  # clamped to the limit (V5)
+        if k in (29, 54):
+            duration = 300_000  # still running at the next frame
         if k == 25:
             duration = 0  # holds (V3)
         if k == 30:
@@ -79,7 +83,7 @@ def _script() -> list[tuple[int, bytes]]:
             out.append((t + 7_000, encode_frame(Stop(Stop.HOLD), next(seq))))
         if k == 70:
             out.append((t + 7_000, encode_frame(Stop(Stop.EMERGENCY), next(seq))))
-        if k == 80:
+        if k in (54, 80):
             out.append((t + 9_000, encode_frame(Hello(), next(seq))))
     return sorted(out, key=lambda item: item[0])
 
@@ -155,7 +159,15 @@ def test_the_c_firmware_gives_the_python_models_drive_and_frames_over_a_trial() 
     frames = [frame for _, frame in python.frames[0]]
     statuses = {f.status for f in frames if isinstance(f, SensorReport)}
     codes = {f.code for f in frames if isinstance(f, ErrorReport)}
-    assert sum(isinstance(f, Capabilities) for f in frames) == 2
+    assert sum(isinstance(f, Capabilities) for f in frames) == 3
     assert codes == {1, 5}  # the bad frame; the NaN and the commands during the e-stop
     for bit in (0b1, 0b10, 0b100, 0b1000, 0b100000):  # every status bit the script exercises
         assert any(status & bit for status in statuses), bit
+    reports = [(f.mcu_time_us, f.status) for f in frames if isinstance(f, SensorReport)]
+
+    def limited(since: int, until: int) -> set[bool]:
+        return {bool(status & Status.SPEED_LIMITED) for t, status in reports if since < t < until}
+
+    for clamped, held in ((29 * 30_000, 30 * 30_000), (54 * 30_000, 54 * 30_000 + 9_000)):
+        assert limited(clamped + 1000, held) == {True}  # the clamped command runs
+        assert limited(held + 1000, held + 30_000) == {False}  # V4, H5: the robot holds

@@ -168,6 +168,7 @@ class Firmware:
             self._estop = False  # H5: a Hello re-arms after an emergency stop
             self.physics.enabled[self.index] = True
             self.physics.hold(self.index, time)
+            self._limited_until = -math.inf  # S5: no command under way, none clamped
             self.watchdog_tripped = True  # W1: armed again by the next command only
             return self._frame(self.capabilities())
         if isinstance(message, VelocityCommand):
@@ -193,6 +194,7 @@ class Firmware:
         if not np.all(np.isfinite(velocity)):
             self.refused += 1
             self.physics.hold(self.index, time)
+            self._limited_until = -math.inf
             return self._error(ErrorCode.COMMAND_REFUSED, "command refused: not finite", time)
         velocity = np.where(self._axes, velocity, 0.0)
         duration = message.duration_us * 1e-6
