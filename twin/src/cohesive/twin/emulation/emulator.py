@@ -120,6 +120,8 @@ class Emulator:
         seed: int | None = None,
         firmware: str = "python",
     ) -> None:
+        if firmware not in ("python", "c"):
+            raise ValueError(f"firmware {firmware!r}: the emulator runs 'python' or 'c'")
         hardware: Hardware = rig.hardware if rig and rig.hardware else scenario.hardware
         self.robots = robots
         self.physics = RigPhysics(hardware, rig_laplacian(scenario, robots, rig), seed)
