@@ -16,7 +16,7 @@ mantissa), the model in f64. The reference, a chain of ramps (V2), is then held 
 2⁻²⁴ × 0.1 m ≈ 6 nm per rounding for positions under 0.1 m; a few such roundings (≤ 30 nm) times
 the position gain ki = 30 /s is 1e-6 m/s, and the other terms round to ~1e-9 m/s. It is 2e-5 of
 the 0.05 m/s speed limit and 1 % of one encoder count (0.1 mm) per second: nothing a robot
-shows. (Measured: 4e-8 m/s.)
+shows. (Measured: 5e-8 m/s.)
 """
 
 from __future__ import annotations
