@@ -250,5 +250,8 @@ def test_a_hardware_resident_runs_a_mixed_real_time_trial(fleet: Fleet, tmp_path
     result = unstalled(trial, jitter_ms, tracking)
     assert result["resident"] == ["r1", "r2", "h1"]
     assert result["hardware"] == ["h1"]
-    assert "accepted (realtime, dsr)" in fleet.log("h1")
-    assert fleet.log("h1").rstrip().endswith("; idle")
+    said = fleet.log("h1")
+    assert "accepted (realtime, dsr)" in said
+    after = said.split("accepted (realtime, dsr)", 1)[1].splitlines()
+    # Back to idle once the trial ended; a stall of the idle robot may be logged after it.
+    assert any(line.endswith("; idle") for line in after), after
