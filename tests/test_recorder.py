@@ -38,6 +38,7 @@ from cohesive.protocols.sequence import CACHE_SAMPLES, declare_sequenced_publish
 from cohesive.protocols.session import NetworkOptions, open_session
 from cohesive.twin.launcher import Launcher, Plan
 from cohesive.viewer import foxglove_scene
+from cohesive.viewer.recorder import Recorder
 from cohesive.viewer.recording import CHUNK_SIZE, Recording
 from cohesive.viewer.salvage import MAGIC, intact_records, salvage
 from tests.conftest import Outcome
@@ -220,6 +221,29 @@ def test_payloads_are_written_verbatim_and_a_signal_finishes_an_indexed_file(
     assert probe.schema_id == 0, "a key outside the protocol has no schema"
     assert summary.statistics.message_count == 3
     assert out.read_bytes().endswith(MAGIC)
+
+
+def test_a_sample_on_its_way_when_the_recorder_stops_is_written(tmp_path: Path) -> None:
+    """A trial's last states may still be on their way (behind a stalled router or process)
+    when the recorder is told to stop: ``stop`` waits for the fleet to go quiet first."""
+    endpoint, out, fleet = free_endpoint(), tmp_path / "late.mcap", "late"
+    with router(endpoint) as session, out.open("xb") as output:
+        relay = FaultRelay(int(endpoint.rsplit(":", 1)[1]))
+        robot = open_session(NetworkOptions(connect=(relay.endpoint,)), "client")
+        try:
+            publisher = robot.declare_publisher(keys.robot_state(fleet, "r1"))
+            recording = Recording(output, {"cohesive": {"fleet": fleet}})
+            recorder = Recorder(session, fleet, recording)
+            recorder.start()
+            wait_subscribed(publisher)
+            relay.stall(0.1)  # the sample waits in the kernel's buffers for 0.1 s (DRAIN_QUIET / 2)
+            publisher.put(b"the last state")
+            recorder.stop()
+            recording.finish()
+        finally:
+            robot.close()  # type: ignore[no-untyped-call]
+            relay.close()
+    assert (recorder.received, recorder.written) == (1, 1)
 
 
 @pytest.mark.slow

@@ -33,6 +33,11 @@ from cohesive.viewer.recording import Recording
 
 CHUNK_SECONDS = 1.0
 """Longest time a message waits in an open chunk [s]: what a kill -9 can lose at low rates."""
+DRAIN_QUIET = 0.2
+"""Seconds with no sample after which ``stop`` unsubscribes: the samples still on their way
+when it was called (a trial's last states, behind a stalled router or process) are written."""
+DRAIN_LIMIT = 1.0
+"""Longest ``stop`` waits for that quiet [s]: a fleet still running is never quiet."""
 
 
 class Recorder:
@@ -99,6 +104,8 @@ class Recorder:
             queue.SimpleQueue()
         )
         """(receipt time [ns], sample or miss report) pairs; None marks the end."""
+        self._heard = -float("inf")
+        """When the last sample was queued [s, monotonic clock]."""
         self._subscriber: zenoh.ext.AdvancedSubscriber[None] | None = None
         self._misses: zenoh.ext.SampleMissListener[None] | None = None
         self._error: Exception | None = None
@@ -111,6 +118,7 @@ class Recorder:
 
         def enqueue(item: zenoh.Sample | zenoh.ext.Miss) -> None:
             inbox.put((time.time_ns(), item))
+            self._heard = time.monotonic()
 
         self._subscriber = declare_recovering_subscriber(self.session, self.key, enqueue)
         self._misses = self._subscriber.sample_miss_listener(enqueue)
@@ -121,7 +129,13 @@ class Recorder:
         return self._inbox.qsize()
 
     def stop(self) -> None:
-        """Unsubscribe, write everything queued, and raise the writer's error if it had one."""
+        """Once no sample came for DRAIN_QUIET since the call or the last sample (DRAIN_LIMIT at
+        most), unsubscribe, write everything queued, and raise the writer's error if it had
+        one."""
+        asked = time.monotonic()
+        deadline = asked + DRAIN_LIMIT
+        while (now := time.monotonic()) < deadline and now - max(asked, self._heard) < DRAIN_QUIET:
+            time.sleep(DRAIN_QUIET / 4)  # bounded by DRAIN_LIMIT
         if self._misses is not None:
             self._misses.undeclare()  # type: ignore[no-untyped-call]
             self._misses = None
