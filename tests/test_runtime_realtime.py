@@ -21,11 +21,13 @@ trial whose agents reported a loop jitter p99 above STALL_MS was stalled and run
 from __future__ import annotations
 
 import contextlib
+import itertools
 import json
 import os
 import statistics
 import subprocess
 import sys
+import time
 from collections import defaultdict
 from collections.abc import Iterator
 
@@ -58,20 +60,37 @@ the most on a loaded machine); a force that waits for the twin's tick has one ne
 OVERRUN_SHARE = 0.1
 """An agent may overrun at most this share of the trial's updates: a stall of the machine costs
 a few (measured: 3–9 in a trial), a loop a period late overruns at every update."""
+GRID_GAPS = 3
+"""Gaps between the first snapshots after the goal that the twin's grid lock may widen."""
 
 
 class TimedLauncher(Launcher):
     """``cohesive up``'s trial, keeping every health report the agents send."""
 
     reports: zenoh.Subscriber[zenoh.handlers.Handler[zenoh.Sample]]
+    arrivals: list[float]
+    """When each snapshot came while measuring [s, monotonic clock] (zenoh's thread)."""
 
     def _open(self) -> zenoh.Session:
+        self.arrivals = []
         session = super()._open()
         self.reports = session.declare_subscriber(
             keys.every_robot(self.fleet, "health"), zenoh.handlers.FifoChannel(100_000)
         )
         self._entities.append(self.reports)  # undeclared by close
         return session
+
+    def _on_snapshot(self, sample: zenoh.Sample) -> None:
+        if self.observed.measuring:
+            self.arrivals.append(time.monotonic())
+        super()._on_snapshot(sample)
+
+    def twin_late_ms(self) -> float:
+        """The longest a snapshot came after δt without one while measuring [ms], past the
+        first GRID_GAPS (the twin moves its grid by up to δt/2 at the goal): a stall of the
+        twin or the router, which the agents' loop jitter does not show."""
+        gaps = [b - a for a, b in itertools.pairwise(self.arrivals)][GRID_GAPS:]
+        return 1e3 * max([gap - self.plan.scenario.dt for gap in gaps] + [0.0])
 
     def running_reports(self) -> dict[str, list[Health]]:
         """Each robot's reports of seconds in which it ran the law (call before ``close``)."""
@@ -148,7 +167,7 @@ def test_realtime_trial_with_an_agent_per_robot_tracks_the_simulator(path: str) 
 
 def _within_bounds(trial: tuple[float, list[str]]) -> None:
     jitter_ms, problems = trial
-    assert not problems, f"{problems} (largest loop jitter p99 {jitter_ms:.1f} ms)"
+    assert not problems, f"{problems} (stalled up to {jitter_ms:.1f} ms)"
 
 
 @contextlib.contextmanager
@@ -169,8 +188,9 @@ def router(endpoint: str) -> Iterator[None]:
 
 
 def _trial(plan: Plan, endpoint: str, reference: float) -> tuple[float, list[str]]:
-    """One trial through the router at ``endpoint``: the largest loop jitter p99 [ms] an agent
-    reported, and what in the trial is out of bounds."""
+    """One trial through the router at ``endpoint``: how stalled it was [ms] (the largest loop
+    jitter p99 an agent reported, or the twin's longest lateness when larger), and what in the
+    trial is out of bounds."""
     launcher = TimedLauncher(plan, NetworkOptions(), lambda _: None, router=endpoint)
     try:
         metrics = launcher.run()
@@ -178,6 +198,7 @@ def _trial(plan: Plan, endpoint: str, reference: float) -> tuple[float, list[str
         agents = [child for child in launcher.children if child.name != "twin"]
         schedulers = [os.sched_getscheduler(a.process.pid) for a in agents]
         assert schedulers == [os.SCHED_FIFO] * len(plan.agents)
-        return launcher.observed.jitter_p99_ms, _problems(metrics, launcher, reference)
+        stalled = max(launcher.observed.jitter_p99_ms, launcher.twin_late_ms())
+        return stalled, _problems(metrics, launcher, reference)
     finally:
         launcher.close()
