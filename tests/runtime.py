@@ -19,18 +19,13 @@ from cohesive.protocols.scenario import load_scenario
 from cohesive.protocols.session import NetworkOptions, open_session
 from cohesive.twin.launcher import Launcher, Plan
 from cohesive.twin.metrics import TrialMetrics
-from tests.stalls import StallWatch
+from tests.stalls import StalledError, retried_on_stall
 
 RT_PRIORITY = 10
 """SCHED_FIFO priority of the real-time trials' control processes (CI runs as root): a trial
 measures the control system, not the stalls other processes on a 2-core machine cause."""
 RT_FLAGS = ["--realtime-priority", str(RT_PRIORITY)]
 """The flag that gives a command's control processes RT_PRIORITY."""
-ATTEMPTS = 6
-"""Real-time trials run until one was not stalled, at most this many."""
-STALL_PAUSE = 3.0
-"""Seconds to wait after a stalled trial before the next: stalls of the virtual machine's host
-come in spells (full suites here saw four trials in a row stalled at 25–29 ms, then none)."""
 STALL_MS = 10.0
 """A trial whose agents' loop jitter p99 passed this [ms], a third of δt, was stalled."""
 
@@ -117,33 +112,30 @@ def unstalled(
     check: Callable[[Result], None] | None = None,
     limit_ms: float = STALL_MS,
 ) -> Result:
-    """The first of up to ATTEMPTS runs of ``trial`` that was not stalled: its loop jitter p99
-    (``jitter_ms`` of its result [ms]: the largest any agent reported) stayed within ``limit_ms``.
-    With ``check``, the first whose result passes it, stalled or not. A run whose ``trial`` or
-    ``check`` failed (AssertionError) is run again only when it was stalled, by its jitter or by
-    a stall of the host (tests.stalls); AssertionError when every run was stalled. SCHED_FIFO
-    keeps other processes from stalling a trial, not the virtual machine's host, and a stall
-    while D peaks spoils D̄."""
-    stalled = []
-    for _ in range(ATTEMPTS):
-        jitter, failure = 0.0, None  # no jitter known until the trial returns: no stall by it
-        with StallWatch() as watch:  # judged once it ended: a stall may have ended the trial
-            try:
-                result = trial()
-                jitter = jitter_ms(result)
-                if check is not None:
-                    check(result)
-                    return result
-            except AssertionError as exc:
-                failure = exc
-        if failure is not None and not watch.stalled and jitter <= limit_ms:
-            raise failure
-        if failure is None and jitter <= limit_ms:
-            return result
-        said = f"{failure}".splitlines()[0] if failure else f"loop jitter p99 {jitter:.1f} ms"
-        stalled.append(f"{said} (the host stalled up to {1e3 * watch.longest:.0f} ms)")
-        time.sleep(STALL_PAUSE)  # bounded: ATTEMPTS pauses at most
-    raise AssertionError(f"every trial was stalled (limit {limit_ms} ms): {'; '.join(stalled)}")
+    """The first run of ``trial`` (``tests.stalls.retried_on_stall``: TRIES at most) that was
+    not stalled: its loop jitter p99 (``jitter_ms`` of its result [ms]: the largest any agent
+    reported) stayed within ``limit_ms``. With ``check``, the first whose result passes it,
+    stalled or not. A run whose ``trial`` or ``check`` failed (AssertionError) is run again only
+    when it was stalled, by its jitter or by a stall of the host. SCHED_FIFO keeps other
+    processes from stalling a trial, not the virtual machine's host, and a stall while D peaks
+    spoils D̄."""
+
+    def once() -> Result:
+        result = trial()
+        jitter = jitter_ms(result)
+        try:
+            if check is not None:
+                check(result)
+                return result
+        except AssertionError as failure:
+            if jitter <= limit_ms:
+                raise
+            raise StalledError(f"{failure} (loop jitter p99 {jitter:.1f} ms)") from failure
+        if jitter > limit_ms:
+            raise StalledError(f"loop jitter p99 {jitter:.1f} ms > {limit_ms} ms")
+        return result
+
+    return retried_on_stall(once)
 
 
 def dsr_problem(value: float, simulated: float) -> str:

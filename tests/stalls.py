@@ -32,9 +32,15 @@ so that only the host, not this machine's own processes, delays it (ignored with
 TRIES = 6
 """Runs of a timing check at most, when each failed across a stall."""
 PAUSE = 3.0
-"""Seconds to wait after a stalled run before the next: the host's stalls come in spells."""
+"""Seconds to wait after a stalled run before the next: the host's stalls come in spells (full
+suites here saw four trials in a row stalled at 25–29 ms, then none)."""
 
 Result = TypeVar("Result")
+
+
+class StalledError(AssertionError):
+    """A run that found by its own measure (its agents' loop jitter, say) that it was stalled:
+    ``retried_on_stall`` runs it again, as one that failed across a stall of the host."""
 
 
 class StallWatch:
@@ -76,8 +82,9 @@ class StallWatch:
 
 
 def retried_on_stall(check: Callable[[], Result], tries: int = TRIES) -> Result:
-    """``check()``'s result; its AssertionError when it failed with no stall of the host seen,
-    or when each of ``tries`` runs failed across one (then naming the stalls)."""
+    """``check()``'s result; its AssertionError when it failed with no stall seen (of the host,
+    or a ``StalledError``), or when each of ``tries`` runs failed across one (then naming the
+    stalls)."""
     stalls: list[float] = []
     while True:
         with StallWatch() as watch:  # judged once it ended: a stall may have ended the run

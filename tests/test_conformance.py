@@ -10,6 +10,7 @@ of tests/runtime.py)."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import re
@@ -25,7 +26,7 @@ from cohesive.agent.scheduling import rt_priority_for_new_threads
 from cohesive.protocols.hardware import FirmwareVariant, Rig
 from cohesive.protocols.scenario import load_scenario
 from cohesive.twin.emulation.emulator import Emulator
-from tests.runtime import ATTEMPTS, RT_PRIORITY, unstalled
+from tests.runtime import RT_PRIORITY, unstalled
 
 SCENARIO = load_scenario("scenarios/paper.toml")
 DOCUMENT = Path("docs/serial-protocol.md").read_text(encoding="utf-8")
@@ -61,7 +62,7 @@ def _conformance(*args: str) -> tuple[int, Any, str]:
 
 
 def test_the_emulated_firmware_passes_every_rule(tmp_path: Path, firmware_kind: str) -> None:
-    attempts = iter(range(ATTEMPTS))
+    attempts = itertools.count()
 
     def attempt() -> tuple[int, Any, str, float]:
         with _emulated(tmp_path / str(next(attempts)), firmware=firmware_kind) as emulator:

@@ -476,14 +476,24 @@ class Launcher:
 
     def _twin_verdict(self, timeout: float) -> str:
         """The twin's reason for failing, waiting up to ``timeout`` s for it; "" if none."""
+        status = self._status_reaching(("failed",), timeout, while_running=True)
+        return "" if status is None else f"the twin stopped the trial: {status.reason}"
+
+    def _status_reaching(
+        self, phases: tuple[str, ...], timeout: float, while_running: bool = False
+    ) -> TwinStatus | None:
+        """The twin's status once it reaches one of ``phases`` within ``timeout`` [s] (a twin
+        that exited may have said it last, on its way still); None if it does not, or, with
+        ``while_running``, once the twin exited without it."""
         deadline = time.monotonic() + timeout
         while True:
             with self.observed.lock:
                 status = self.observed.status
-            if status is not None and status.phase == "failed":
-                return f"the twin stopped the trial: {status.reason}"
-            if time.monotonic() >= deadline or self.children[-1].process.poll() is not None:
-                return ""
+            if status is not None and status.phase in phases:
+                return status
+            exited = while_running and self.children[-1].process.poll() is not None
+            if time.monotonic() >= deadline or exited:
+                return None
             self.observed.changed.wait(0.02)
             self.observed.changed.clear()
 
@@ -517,25 +527,13 @@ class Launcher:
             if status is not None and status.phase in phases:
                 return ""
             code = twin.process.poll()
-            if code is not None and not (code == 0 and self._said(phases, VERDICT_WAIT)):
-                return f"the twin exited (code {code}): {twin.tail()}"
-            return "" if code is not None else None
+            if code is None:
+                return None
+            if code == 0 and self._status_reaching(phases, VERDICT_WAIT) is not None:
+                return ""
+            return f"the twin exited (code {code}): {twin.tail()}"
 
         return check
-
-    def _said(self, phases: tuple[str, ...], timeout: float) -> bool:
-        """Whether the twin's status reaches one of ``phases`` within ``timeout`` [s]: a twin
-        that exited may have said it last, on its way still."""
-        deadline = time.monotonic() + timeout
-        while True:
-            with self.observed.lock:
-                status = self.observed.status
-            if status is not None and status.phase in phases:
-                return True
-            if time.monotonic() >= deadline:
-                return False
-            self.observed.changed.wait(0.02)
-            self.observed.changed.clear()
 
     def _command(self, session: zenoh.Session, command: Command) -> None:
         replies = operator.send(session, self.fleet, command)

@@ -284,7 +284,7 @@ class Emulator:
     def _run(self) -> None:
         h = self.physics.h
         while not self._stop.is_set():
-            behind = time.monotonic() - self._start - self.physics.time
+            behind = self.lag()
             self._latest = max(self._latest, behind - h)  # a step is due every h
             if behind > MAX_CATCH_UP:
                 skip = behind - h
