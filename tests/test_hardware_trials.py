@@ -87,6 +87,25 @@ def test_mixed_trial_two_emulated_robots_and_two_soft_agents() -> None:
     assert reduction >= 0.8, f"reduction {100 * reduction:.1f} %"
 
 
+def test_the_c_firmware_carries_the_paper_as_the_python_model_does() -> None:
+    """Every robot on the reference firmware in C (``--firmware c``), in the loop: both laws'
+    D̄ near the simulator's, and the DSR's at least 80 % below the baseline's."""
+    simulated = _simulated(DURATION)
+
+    def trial(law: str) -> dict[str, Any]:
+        return cohesive_json(
+            "up", PAPER, "--emulate", "all", "--firmware", "c", "--clock", "realtime",
+            "--duration", str(DURATION), "--law", law, "--json", *RT_FLAGS, "--listen",
+            free_endpoint(), timeout=180,
+        )  # fmt: skip
+
+    baseline = unstalled(lambda: trial("baseline"), jitter_ms, _fits("baseline", simulated))
+    dsr = unstalled(lambda: trial("dsr"), jitter_ms, _fits("dsr", simulated))
+    assert dsr["hardware"] == ["r1", "r2", "r3", "r4"]
+    reduction = 1.0 - dsr["max_deformation_m"] / baseline["max_deformation_m"]
+    assert reduction >= 0.8, f"reduction {100 * reduction:.1f} %"
+
+
 def test_repeated_trials_report_mean_and_spread_for_both_laws() -> None:
     simulated = _simulated(DURATION)
 
