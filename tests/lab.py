@@ -18,6 +18,7 @@ every namespace and interface, also after a failure.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import fcntl
 import heapq
 import os
@@ -25,11 +26,13 @@ import random
 import select
 import shlex
 import signal
+import socket
 import struct
 import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -39,12 +42,16 @@ CLI = [sys.executable, "-m", "cohesive.cli"]
 SUBNET = "10.77.0"
 """The lab's /24: the machines' addresses are SUBNET.<n>."""
 RELAY_PRIORITY = 20
-"""SCHED_FIFO priority of a relayed link's thread: above the trials' control processes, as the
-kernel's own networking is."""
+"""SCHED_FIFO priority of a relayed link's thread, and of a cut: above the trials' control
+processes, as the kernel's own networking is."""
 STOP_WAIT = 10.0
 """Seconds a process gets to end after SIGINT before it is killed."""
 _TUNSETIFF = 0x400454CA
 _IFF_TAP, _IFF_NO_PI = 0x0002, 0x1000
+_SIOCGIFFLAGS, _SIOCSIFFLAGS, _IFF_UP = 0x8913, 0x8914, 0x1
+_IFREQ = "16sH22x"
+"""struct ifreq with its flags: the interface's name, then ifr_flags (40 bytes)."""
+_CLONE_NEWNET = 0x40000000
 
 
 @dataclass(frozen=True)
@@ -114,6 +121,52 @@ def _open_tap(name: str) -> int:
     return fd
 
 
+def _socket_in(netns: str) -> socket.socket:
+    """A datagram socket of network namespace ``netns``: made on a thread of its own that enters
+    the namespace and ends (setns moves only its caller), while the socket stays in it."""
+    made: list[socket.socket | OSError] = []
+
+    def enter() -> None:
+        libc = ctypes.CDLL(None, use_errno=True)
+        with open(f"/run/netns/{netns}", "rb") as namespace:
+            if libc.setns(namespace.fileno(), _CLONE_NEWNET) != 0:
+                made.append(OSError(ctypes.get_errno(), f"setns into {netns}"))
+                return
+        made.append(socket.socket(socket.AF_INET, socket.SOCK_DGRAM))
+
+    thread = threading.Thread(target=enter, name=f"enter-{netns}")
+    thread.start()
+    thread.join()
+    if isinstance(made[0], OSError):
+        raise made[0]
+    return made[0]
+
+
+def _flags(sock: socket.socket, interface: str) -> int:
+    """The flags of ``interface`` in ``sock``'s namespace."""
+    asked = fcntl.ioctl(sock, _SIOCGIFFLAGS, struct.pack(_IFREQ, interface.encode(), 0))
+    flags: int = struct.unpack(_IFREQ, asked)[1]
+    return flags
+
+
+def _set_flags(sock: socket.socket, interface: str, flags: int) -> None:
+    """Set the flags of ``interface`` in ``sock``'s namespace; done when this returns."""
+    fcntl.ioctl(sock, _SIOCSIFFLAGS, struct.pack(_IFREQ, interface.encode(), flags))
+
+
+@contextlib.contextmanager
+def _realtime() -> Iterator[None]:
+    """This thread under SCHED_FIFO at RELAY_PRIORITY while inside: nothing of the trial's can
+    come between two of its steps."""
+    thread = threading.get_native_id()
+    before = os.sched_getscheduler(thread), os.sched_getparam(thread)
+    os.sched_setscheduler(thread, os.SCHED_FIFO, os.sched_param(RELAY_PRIORITY))
+    try:
+        yield
+    finally:
+        os.sched_setscheduler(thread, *before)
+
+
 def _ip(*argv: str) -> None:
     subprocess.run(["ip", *argv], check=True, capture_output=True, text=True)
 
@@ -156,6 +209,9 @@ class Lab:
         self.switch = self._namespace("sw")
         _ip("-n", self.switch, "link", "add", "br0", "type", "bridge")
         _ip("-n", self.switch, "link", "set", "br0", "up")
+        self._ports = _socket_in(self.switch)
+        """The switch's ports are set up and down through this socket, with no process to start,
+        so that a cut's instant is known to microseconds."""
 
     def _namespace(self, name: str) -> str:
         netns = f"{self.tag}-{name}"
@@ -254,17 +310,23 @@ class Lab:
                 process.wait()
         return process.returncode
 
-    def cut(self, *machines: str) -> None:
-        """Pull the machines' cables at once: nothing gets through until ``restore``."""
-        self._set_links(machines, "down")
+    def cut(self, *machines: str) -> dict[str, float]:
+        """Pull the machines' cables, one after another within a millisecond: nothing gets
+        through until ``restore``. For each machine, the Unix time [s] just before its cable
+        went."""
+        ports = {machine: self.machines[machine].port for machine in machines}
+        flags = {machine: _flags(self._ports, port) for machine, port in ports.items()}
+        pulled = {}
+        with _realtime():
+            for machine, port in ports.items():
+                pulled[machine] = time.time()
+                _set_flags(self._ports, port, flags[machine] & ~_IFF_UP)
+        return pulled
 
     def restore(self, *machines: str) -> None:
-        self._set_links(machines, "up")
-
-    def _set_links(self, machines: tuple[str, ...], state: str) -> None:
-        batch = "".join(f"link set {self.machines[m].port} {state}\n" for m in machines)
-        subprocess.run(["ip", "-n", self.switch, "-batch", "-"], input=batch, text=True,
-                       check=True, capture_output=True)  # fmt: skip
+        for machine in machines:
+            port = self.machines[machine].port
+            _set_flags(self._ports, port, _flags(self._ports, port) | _IFF_UP)
 
     def close(self) -> None:
         """End every process, then remove every namespace and time namespace."""
@@ -272,6 +334,7 @@ class Lab:
             self.stop(name)
         for relay in self.relays.values():
             relay.close()
+        self._ports.close()
         for netns in reversed(self._namespaces):
             subprocess.run(["ip", "netns", "del", netns], capture_output=True)
         for mount in self._mounts:

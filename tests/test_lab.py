@@ -5,13 +5,17 @@ hours apart. The robots' microcontrollers are the emulator's, in a rig of its ow
 network: their serial ports are ptys, the robots' cables, which no network cut touches. The
 spring between the robots is the emulator's physics, not a network: that is the paper's point.
 
-- The paper's trial across the lab: lockstep equals ``cohesive sim``; real time is within the
-  range real-time trials keep (``tests.runtime.DSR_RANGE``).
+- The paper's trial across the lab: lockstep equals ``cohesive sim`` to 1e-9; real time comes
+  within 5 % of it.
 - A degraded link (5 ms each way, 1 % of frames lost) to one soft robot: the trial completes.
 - Every robot host's cable pulled mid-trial: hardware robots without coupling finish the
-  transport on their own, as their own logs show; ``up`` says it lost them (exit 3), and they
-  come back in ``cohesive fleet`` when the cables are back. With soft and coupled robots, those
-  stop within 3 δt with a fault, and ``up`` names them.
+  transport on their own, as their own logs show (D̄ within 10 % of an undisturbed trial's);
+  ``up`` says it lost them (exit 3), and they come back in ``cohesive fleet`` when the cables
+  are back. With soft and coupled robots, those stop within 2 δt with a fault, and ``up`` names
+  them.
+
+A real-time trial that misses its bound while the host stalled runs again (``unstalled`` of
+``tests/runtime.py``); one that misses it unstalled fails at once.
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ import pytest
 from playwright.sync_api import expect, sync_playwright
 
 from cohesive.viewer.robot_log_report import aligned_trial
+from cohesive.viewer.robot_logs import AgentRun
 from tests.conftest import PAPER
 from tests.lab import CLI, Lab, LinkFaults
 from tests.runtime import RT_FLAGS, dsr_problem, jitter_ms, unstalled
@@ -43,10 +48,10 @@ OFFSETS = {"r1": 3, "r2": 600, "r3": 3600, "r4": 5 * 3600}
 """Each robot host's monotonic clock ahead of the test's [s]: seconds to hours."""
 IDLE = "idle, waiting for a trial"
 DT = 0.03
-STOP_PERIODS = 3
-"""A robot that needs the network stops moving within this many δt of the cut: two readings
-missed in a row (each waits δt/2), and the command under way ends at its deadline (measured:
-up to 2.4 δt)."""
+STOP_PERIODS = 2
+"""A robot that needs the network stops moving within this many δt of the cut. Its last reading
+came before the cut; the next, δt later, is missed and bridged by the last one, with a command
+that ends at the update after, where the second miss holds the robot."""
 GOAL_TOLERANCE = 0.02
 """Each robot ends within this fraction of the step of its goal."""
 CARRY_STEP = 0.1
@@ -54,6 +59,16 @@ CARRY_STEP = 0.1
 COURSE_TOLERANCE = 0.005
 """After the cut, every robot's course within this of the undisturbed trial's [m] (measured:
 up to 2.2 mm; D̄ is set before the cut, in the first 2 s)."""
+REAL_TIME_TOLERANCE = 0.05
+"""The paper's trial in real time across the lab: D̄ within this of ``cohesive sim``'s,
+relative (measured: +1.8 %)."""
+CUT_TOLERANCE = 0.10
+"""D̄ of the trial with the cut against the undisturbed one's, relative."""
+QUIET_RIG = "[hardware]\nforce_noise = 0.0\n"
+"""The lab's rig: the default hardware with noiseless load cells. Under DSR the forces peak at
+9 mN, so the default noise (3 mN a sample) sets D̄ itself: four undisturbed trials of
+carry10.toml gave 4.0–5.0 mm (1 mN a sample: 3.6–4.0 mm), more than the cut may change it;
+noiseless, 3.75–3.83 mm, against the simulator's 3.68 mm."""
 DEGRADED = LinkFaults(delay=0.005, loss=0.01)
 CUT_AT = 5.0
 """Seconds after the robots start running that the cables are pulled (the opening goal follows
@@ -101,18 +116,12 @@ class Fleet:
             assert self.lab.stop(name) == 0, self.lab.log(name)
 
     def emulate(self, robots: str, tag: str) -> None:
-        """Start the rig's emulator for ``robots``, its ports under ports-TAG; the same sensor
-        noise in every run (seed 1), so that two trials differ only in what the test did."""
-        argv = [
-            "emulate",
-            str(CARRY),
-            "--robots",
-            robots,
-            "--links",
-            str(self.folder / f"ports-{tag}"),
-            "--seed",
-            "1",
-        ]
+        """Start the rig's emulator for ``robots``, its ports under ports-TAG. Its load cells
+        have no noise (QUIET_RIG), so that two trials differ by what the test did."""
+        rig = self.folder / "quiet-rig.toml"
+        rig.write_text(QUIET_RIG, encoding="utf-8")
+        ports = self.folder / f"ports-{tag}"
+        argv = ["emulate", str(CARRY), "--robots", robots, "--links", str(ports), "--rig", str(rig)]
         self._clear(*(name for name in self.lab.processes if name.startswith("emulator-")))
         self.lab.start("rig", f"emulator-{tag}", [*argv, *RT_FLAGS])
         self.lab.wait_for(f"emulator-{tag}", "ready")
@@ -217,12 +226,15 @@ def test_the_paper_across_the_lab_lockstep_equals_sim_and_real_time_is_close(
         argv = fleet.up(PAPER, "--clock", "realtime", "--duration", duration, "--record", recording)
         return _result(fleet.run(*argv))
 
-    realtime = unstalled(trial, jitter_ms)
-    ratio = realtime["max_deformation_m"] / simulated
-    print(f"real time across the lab: D̄ {realtime['max_deformation_m']:.6f} m against sim "
-          f"{simulated:.6f} m ({ratio:.3f}); sensing age p99 "
-          f"{realtime['sensing_age_p99_ms']:.1f} ms")  # fmt: skip
-    assert not dsr_problem(realtime["max_deformation_m"], simulated)
+    def close(result: dict[str, Any]) -> None:
+        ratio = result["max_deformation_m"] / simulated
+        print(f"real time across the lab: D̄ {result['max_deformation_m']:.6f} m against sim "
+              f"{simulated:.6f} m ({ratio:.3f}); sensing age p99 "
+              f"{result['sensing_age_p99_ms']:.1f} ms; loop jitter p99 "
+              f"{result['loop_jitter_p99_ms']:.1f} ms")  # fmt: skip
+        assert abs(ratio - 1.0) <= REAL_TIME_TOLERANCE, ratio
+
+    realtime = unstalled(trial, jitter_ms, close)
     recorded = _result(subprocess.run([*CLI, "report", str(recording), "--json"],
                                       capture_output=True, text=True))  # fmt: skip
     assert recorded["max_deformation_m"] == pytest.approx(realtime["max_deformation_m"], rel=0.01)
@@ -274,9 +286,10 @@ def _all_running(fleet: Fleet, robots: list[str]) -> bool:
     return False
 
 
-def _cut_mid_trial(fleet: Fleet, argv: list[str], name: str) -> tuple[float, int]:
-    """Run ``up ARGV`` and pull every robot host's cable CUT_AT s after the robots run; the
-    Unix time just before the cut, and up's exit code. The cables are back before this returns."""
+def _cut_mid_trial(fleet: Fleet, argv: list[str], name: str) -> tuple[dict[str, float], int]:
+    """Run ``up ARGV`` and pull every robot host's cable CUT_AT s after the robots run; for each
+    robot, the Unix time just before its cable went, and up's exit code. The cables are back
+    before this returns."""
     robots = list(OFFSETS)
     fleet.lab.start("op", "watch", ["fleet", "--watch", "--json", *fleet.secure()])
     fleet.lab.start("op", name, argv)
@@ -285,13 +298,12 @@ def _cut_mid_trial(fleet: Fleet, argv: list[str], name: str) -> tuple[float, int
         assert time.monotonic() < deadline, fleet.lab.log(name)
         time.sleep(0.05)  # the watcher redraws every second; bounded by the deadline
     time.sleep(CUT_AT)
-    cut = time.time()  # just before: nothing the robots did after it can come before the cut
-    fleet.lab.cut(*robots)
+    cuts = fleet.lab.cut(*robots)
     try:
         fleet.lab.processes[name].wait(60)
     finally:
         fleet.lab.restore(*robots)
-    return cut, fleet.lab.stop(name)
+    return cuts, fleet.lab.stop(name)
 
 
 def _back_in_the_fleet(fleet: Fleet) -> None:
@@ -338,8 +350,9 @@ def _course(logs: Path, trial: str, since: float, until: float) -> Any:
 
 
 def test_hardware_robots_finish_the_transport_when_every_cable_is_pulled(fleet: Fleet) -> None:
-    """The robots' own logs: D̄ of the trial and of an undisturbed one within the real-time
-    range of the simulator's, the same course after the cut, and every robot at its goal."""
+    """The robots' own logs: D̄ of the trial within CUT_TOLERANCE of an undisturbed one's, the
+    same course after the cut, and every robot at its goal; the undisturbed D̄ in the real-time
+    range of the simulator's."""
     fleet.emulate("all", "hw")
     logs = fleet.residents(dict.fromkeys(OFFSETS, "serial"), "hw")
     argv = fleet.up(CARRY, "--clock", "realtime", "--duration", "20")
@@ -348,7 +361,7 @@ def test_hardware_robots_finish_the_transport_when_every_cable_is_pulled(fleet: 
         _result(fleet.run(*argv))
         undisturbed = _report(logs, "--duration", "20")
         before = _trials_over(fleet)
-        cut, code = _cut_mid_trial(fleet, argv, "up-cut")
+        cuts, code = _cut_mid_trial(fleet, argv, "up-cut")
         said = fleet.lab.log("up-cut")
         assert code == 3, said
         assert "lost contact with r1, r2, r3, r4: they finish the trial by themselves" in said
@@ -356,35 +369,40 @@ def test_hardware_robots_finish_the_transport_when_every_cable_is_pulled(fleet: 
         _back_in_the_fleet(fleet)
         _over(fleet, before)
         return {"undisturbed": undisturbed, "disturbed": _report(logs, "--duration", "20"),
-                "cut": cut}  # fmt: skip
+                "cut": min(cuts.values())}  # fmt: skip
 
-    runs = unstalled(pair, lambda runs: _robot_jitter(runs["undisturbed"], runs["disturbed"]))
-    undisturbed, disturbed = runs["undisturbed"], runs["disturbed"]
-    assert disturbed["alignment"].startswith("several machines")
-    ratio = disturbed["max_deformation_m"] / undisturbed["max_deformation_m"]
-    after, opening = _course(logs, disturbed["trial"], CUT_AT + 2.0, 20.0)
-    alone, _ = _course(logs, undisturbed["trial"], CUT_AT + 2.0, 20.0)
-    apart = float(np.abs(after - alone).max())
-    into = runs["cut"] - opening
-    print(
-        f"every cable pulled {into:.2f} s into the trial: D̄ from the robots' logs "
-        f"{disturbed['max_deformation_m']:.6f} m against {undisturbed['max_deformation_m']:.6f} m "
-        f"undisturbed ({ratio:.3f}); their courses after it {apart * 1e3:.2f} mm apart"
+    def transported(runs: dict[str, Any]) -> None:
+        undisturbed, disturbed = runs["undisturbed"], runs["disturbed"]
+        assert disturbed["alignment"].startswith("several machines")
+        ratio = disturbed["max_deformation_m"] / undisturbed["max_deformation_m"]
+        after, opening = _course(logs, disturbed["trial"], CUT_AT + 2.0, 20.0)
+        alone, _ = _course(logs, undisturbed["trial"], CUT_AT + 2.0, 20.0)
+        apart = float(np.abs(after - alone).max())
+        into = runs["cut"] - opening
+        print(
+            f"every cable pulled {into:.2f} s into the trial: D̄ from the robots' logs "
+            f"{disturbed['max_deformation_m']:.6f} m against "
+            f"{undisturbed['max_deformation_m']:.6f} m undisturbed ({ratio:.3f}); their courses "
+            f"after it {apart * 1e3:.2f} mm apart; loop jitter p99 up to "
+            f"{_robot_jitter(undisturbed, disturbed):.1f} ms"
+        )
+        assert 3.0 <= into <= 8.0
+        assert abs(ratio - 1.0) <= CUT_TOLERANCE, ratio
+        assert apart <= COURSE_TOLERANCE
+        for rid, y in zip(OFFSETS, after[-1, :, 1], strict=True):
+            assert abs(y - CARRY_STEP) <= GOAL_TOLERANCE * CARRY_STEP, (rid, y)
+        for rid, robot in disturbed["robots"].items():
+            assert robot["faults"] == [], rid
+
+    runs = unstalled(
+        pair, lambda runs: _robot_jitter(runs["undisturbed"], runs["disturbed"]), transported
     )
-    assert 3.0 <= into <= 8.0
     simulated = sim(CARRY, "--duration", "20")["max_deformation_m"]
-    assert not dsr_problem(undisturbed["max_deformation_m"], simulated)
-    assert not dsr_problem(disturbed["max_deformation_m"], simulated)
-    assert apart <= COURSE_TOLERANCE
-    goal = CARRY_STEP
-    for rid, y in zip(OFFSETS, after[-1, :, 1], strict=True):
-        assert abs(y - goal) <= GOAL_TOLERANCE * goal, (rid, y)
-    for rid, robot in disturbed["robots"].items():
-        assert robot["faults"] == [], rid
+    assert not dsr_problem(runs["undisturbed"]["max_deformation_m"], simulated)
     fleet.end(*OFFSETS, "emulator-hw")
 
 
-def test_robots_that_need_the_network_stop_within_three_periods_when_it_goes(fleet: Fleet) -> None:
+def test_robots_that_need_the_network_stop_within_two_periods_when_it_goes(fleet: Fleet) -> None:
     """r1 and r2 are hardware on one physical spring; r3 and r4 are soft, so r2 needs the
     coupling force of its spring to r3, and r3 and r4 need the twin's force. Only r1 needs no
     network."""
@@ -392,9 +410,9 @@ def test_robots_that_need_the_network_stop_within_three_periods_when_it_goes(fle
     logs = fleet.residents({"r1": "serial", "r2": "serial", "r3": "sim", "r4": "sim"}, "mixed")
     argv = fleet.up(CARRY, "--clock", "realtime", "--duration", "10")
 
-    def trial() -> tuple[float, dict[str, Any]]:
+    def trial() -> tuple[dict[str, tuple[float, list[str]]], float]:
         before = _trials_over(fleet)
-        cut, code = _cut_mid_trial(fleet, argv, "up-mixed")
+        cuts, code = _cut_mid_trial(fleet, argv, "up-mixed")
         said = fleet.lab.log("up-mixed")
         assert code == 1, said
         assert said.splitlines()[-1] == (
@@ -404,24 +422,47 @@ def test_robots_that_need_the_network_stop_within_three_periods_when_it_goes(fle
         )
         _back_in_the_fleet(fleet)
         _over(fleet, before)
-        return cut, _report(logs)
+        return _stops(logs, cuts), _robot_jitter(_report(logs))
 
-    cut, _ = unstalled(trial, lambda run: _robot_jitter(run[1]))
-    aligned, _ = aligned_trial(logs)
-    for rid, part in zip(aligned.ids, aligned.parts, strict=True):
-        moving, faults = [], []
-        for stamp, state in part.run.states:
-            unix = stamp.log_time / 1e9 - stamp.agent_time / 1e9  # Unix minus the robot's clock
-            if any(state.velocity) and stamp.log_time / 1e9 > cut - 1.0:
-                moving.append(unix + state.command_time + state.hold_after)
-            if state.fault and stamp.log_time / 1e9 > cut:
-                faults.append(state.fault)
-        if rid == "r1":
-            assert max(moving) > cut + 1.0, rid
-            assert not faults, rid
-            continue
-        assert faults, rid
-        stopped = max(moving) - cut
-        print(f"{rid} stopped moving {stopped * 1e3:.0f} ms after the cut: {faults[0]}")
-        assert stopped <= STOP_PERIODS * DT, rid
+    def safe(run: tuple[dict[str, tuple[float, list[str]]], float]) -> None:
+        stops, _ = run
+        moving, faults = stops.pop("r1")
+        assert moving > 1.0, ("r1", moving)
+        assert not faults, ("r1", faults)
+        for rid, (moving, faults) in stops.items():
+            print(f"{rid} stopped moving {moving * 1e3:.0f} ms after the cut: {faults[:1]}")
+        for rid, (moving, faults) in stops.items():
+            assert faults, rid
+            assert moving <= STOP_PERIODS * DT, (rid, moving)
+
+    unstalled(trial, lambda run: run[1], safe)
     fleet.end(*OFFSETS, "emulator-mixed")
+
+
+def _stops(logs: Path, cuts: dict[str, float]) -> dict[str, tuple[float, list[str]]]:
+    """From each robot's own log of its latest trial: how long after its cable was pulled (at
+    Unix time ``cuts[robot]`` [s]) its last motion command ended [s], and the faults it logged
+    after that."""
+    aligned, _ = aligned_trial(logs)
+    stops = {}
+    for rid, part in zip(aligned.ids, aligned.parts, strict=True):
+        offset = _unix_offset(part.run)
+        ends = [
+            offset + state.command_time + state.hold_after
+            for stamp, state in part.run.states
+            if part.covers(stamp) and any(state.velocity)
+        ]
+        faults = [
+            state.fault
+            for stamp, state in part.run.states
+            if part.covers(stamp) and state.fault and stamp.log_time / 1e9 > cuts[rid]
+        ]
+        stops[rid] = (max(ends) - cuts[rid], faults)
+    return stops
+
+
+def _unix_offset(run: AgentRun) -> float:
+    """The robot's Unix clock minus its agent's clock [s], from its health reports: each is
+    logged with the agent's clock read at that instant (a state carries its reading's time,
+    which on a missed reading is the wait for it earlier)."""
+    return float(np.median([(stamp.log_time - stamp.agent_time) / 1e9 for stamp, _ in run.health]))
