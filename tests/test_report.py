@@ -60,11 +60,14 @@ def make_recording(
     garbage: int = 0,
     twin_end: tuple[Phase, int, str] | None = None,
     scenario_path: Path = PAPER,
+    states_first: bool = False,
 ) -> Made:
     """Record the simulated trial of ``scenario_path`` (the paper's) as the twin and agents
     would publish it: a snapshot per step (less ``skip``), each robot's state per update and one
     health report per robot; with ``garbage`` payloads on the snapshot key that are not
-    snapshots, and ``twin_end`` (phase, steps planned, reason) the twin's last status."""
+    snapshots, and ``twin_end`` (phase, steps planned, reason) the twin's last status. A state
+    is logged just after its step's snapshot, or with ``states_first`` just before it (the
+    lockstep twin sends a step's tick first, and a state may overtake the snapshot)."""
     paper, network = load_network(scenario_path)
     chosen = msgspec.structs.replace(paper.law, kind=law)
     trajectory = paper.trajectory
@@ -112,7 +115,8 @@ def make_recording(
                         law=law,
                         running=True,
                     )
-                    recording.write(keys.robot_state(FLEET, rid), encode(state), at + 1, at + 1)
+                    logged = at - 1 if states_first else at + 1
+                    recording.write(keys.robot_state(FLEET, rid), encode(state), logged, logged)
         for _ in range(garbage):
             recording.write(keys.twin(FLEET, "snapshot"), b"\x00not a snapshot", at, at)
         if twin_end is not None:
@@ -257,6 +261,18 @@ def test_a_recorded_lockstep_trial_reports_what_sim_computes(
         _assert_same_metrics(compared[law], reference[law], rel=1e-9)
     for key, value in reference["reduction"].items():
         assert compared["reduction"][key] == pytest.approx(value, rel=1e-9)
+
+
+def test_a_lockstep_state_that_overtook_its_steps_snapshot_is_counted(
+    tmp_path: Path, cohesive: Callable[..., Outcome]
+) -> None:
+    made = make_recording(tmp_path / "overtaken.mcap", "dsr", 50, states_first=True)
+    report = cohesive("report", str(made.path), "--json", "--out", str(tmp_path / "fig")).json()
+    assert report["first_step"] == 0
+    ids = load_scenario(PAPER).robot_ids
+    assert {rid: robot["states"] for rid, robot in report["robots"].items()} == dict.fromkeys(
+        ids, 50
+    )
 
 
 def test_a_real_time_recording_reports_the_speed_the_launcher_measures(

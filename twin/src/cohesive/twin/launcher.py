@@ -73,9 +73,11 @@ WARMUP = 1.0
 VERDICT_WAIT = 1.0
 """Seconds to wait for the twin to say why a trial failed before saying it ourselves."""
 HEALTH_SILENCE = 2.5
-"""Real time: a robot whose health (sent once a second) has not come for this long [s] is lost,
-as when its token goes: a router does not always see a partitioned client's lease run out (in
-the lab, two robots of four kept their tokens until their cables were back)."""
+"""Real time: a robot whose health (sent once a second) has not come for this long [s], while
+the twin's snapshots of as long did, is lost, as when its token goes: a router does not always
+see a partitioned client's lease run out (in the lab, two robots of four kept their tokens until
+their cables were back). A stall of this process or of its host holds back the snapshots too,
+so it loses no robot."""
 LOSS_GATHER = 4.0
 """The longest the launcher waits, once it sees a robot lost, for the others a partition takes
 with it: until each is lost or has sent its health (once a second) since [s]; a robot that is
@@ -126,6 +128,9 @@ class Observed:
     health: dict[str, Health] = field(default_factory=dict)
     heard: dict[str, float] = field(default_factory=dict)
     """Robot id → when its latest health report came [s, monotonic]."""
+    heard_after: dict[str, int] = field(default_factory=dict)
+    """Robot id → how many of the twin's snapshots had come when its latest health report
+    came."""
     jitter_p99_ms: float = 0.0
     sensing_age_p99_ms: float = 0.0
     status: TwinStatus | None = None
@@ -135,6 +140,18 @@ class Observed:
     measuring: bool = False
     """Set once the goal is out: timing figures count from then on."""
     changed: threading.Event = field(default_factory=threading.Event)
+
+
+def silent(observed: Observed, now: float, dt: float) -> list[str]:
+    """The robots whose health has not come for HEALTH_SILENCE [s] up to ``now`` [s,
+    monotonic], while the twin's snapshots of as long (at one a δt = ``dt`` [s]) did. The caller
+    holds ``observed.lock``."""
+    count = len(observed.snapshots)
+    return [
+        rid
+        for rid, at in observed.heard.items()
+        if now - at > HEALTH_SILENCE and count - observed.heard_after[rid] > HEALTH_SILENCE / dt
+    ]
 
 
 @dataclass(frozen=True)
@@ -410,6 +427,7 @@ class Launcher:
             return
         with self.observed.lock:
             self.observed.heard[health.robot] = time.monotonic()
+            self.observed.heard_after[health.robot] = len(self.observed.snapshots)
             self.observed.health[health.robot] = health
             if self.observed.measuring:
                 self.observed.jitter_p99_ms = max(self.observed.jitter_p99_ms, health.jitter_p99_ms)
@@ -692,12 +710,12 @@ class Launcher:
     def _lost(self) -> list[str]:
         """The agents' robots lost so far, by their tokens, by the twin's failure or, in real
         time once the goal is out, by their silence (HEALTH_SILENCE), in scenario order."""
-        silent_since = time.monotonic() - HEALTH_SILENCE
+        now = time.monotonic()
         with self.observed.lock:
             lost = set(self.observed.lost)
             status = self.observed.status
             if self.observed.measuring and self.plan.clock == "realtime":
-                lost.update(rid for rid, at in self.observed.heard.items() if at < silent_since)
+                lost.update(silent(self.observed, now, self.plan.scenario.dt))
         if status is not None and status.phase == "failed":
             lost.update(status.lost)
         agents = set(self.plan.agents)

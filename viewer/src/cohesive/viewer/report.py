@@ -154,8 +154,10 @@ def analyse(recorded: Recorded) -> TrialReport:
     samples = [
         (int(steps[k]), float(times[k]), positions[k], forces[k]) for k in range(start, len(steps))
     ]
-    metrics = observed_metrics(target, dt, samples, realtime(steps, times, dt))
+    in_real_time = realtime(steps, times, dt)
+    metrics = observed_metrics(target, dt, samples, in_real_time)
     since = snapshots[start][0].log_time
+    lockstep_from = None if in_real_time else int(steps[start])
     expected = np.arange(steps[0], steps[-1] + 1)
     missing = np.setdiff1d(expected, steps)
     law, law_from = _law(recorded.states, scenario)
@@ -170,7 +172,7 @@ def analyse(recorded: Recorded) -> TrialReport:
         law_from=law_from,
         dt=dt,
         first_step=int(steps[start]),
-        robots=_robots(ids, forces[window], recorded, since),
+        robots=_robots(ids, forces[window], recorded, since, lockstep_from),
         snapshots_missing=len(missing),
         first_missing_step=int(missing[0]) if len(missing) else None,
         dropped=_dropped(recorded, unusable),
@@ -286,13 +288,21 @@ def _law(states: list[Logged[RobotState]], scenario: Scenario | None) -> tuple[s
     return None, "no robot states and no scenario recorded"
 
 
-def _robots(ids: list[str], forces: Array, recorded: Recorded, since: int) -> list[RobotReport]:
-    """Per robot: snapshot forces [N] of the window, and its states and health from ``since``
-    (log time [ns]) on."""
+def _robots(
+    ids: list[str], forces: Array, recorded: Recorded, since: int, lockstep_from: int | None
+) -> list[RobotReport]:
+    """Per robot: snapshot forces [N] of the window, its health from ``since`` (log time [ns])
+    on, and its states: in real time from ``since`` on; in lockstep those of the steps from
+    ``lockstep_from`` on, since a robot's state of a step can come before the twin's snapshot
+    of it (the twin sends a step's tick first, then its snapshot)."""
     magnitudes = np.sqrt(np.einsum("snk,snk->sn", forces, forces)).max(axis=0)
     states: dict[str, list[RobotState]] = {}
     for entry in recorded.states:
-        if entry.log_time >= since:
+        if lockstep_from is None:
+            belongs = entry.log_time >= since
+        else:
+            belongs = entry.message.step >= lockstep_from
+        if belongs:
             states.setdefault(entry.message.robot, []).append(entry.message)
     health: dict[str, list[Health]] = {}
     last_health: dict[str, Health] = {}

@@ -79,6 +79,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     import time
 
     from cohesive.agent.process import interrupt_on_sigterm
+    from cohesive.agent.scheduling import rt_priority_for_new_threads
     from cohesive.protocols.errors import UserError
     from cohesive.protocols.session import network_options, open_session
     from cohesive.twin.launcher import LaunchError, Plan, hold_open, start_viewer
@@ -128,7 +129,9 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             announce(f"viewer: {url}  (open it in a browser; it follows both trials)")
             if args.secure is THROWAWAY_KEYS:
                 announce(f"keys: a throwaway key folder {secure} (removed at exit)")
-            with open_session(options, "router", router_settings(options)):
+            with rt_priority_for_new_threads(args.rt_priority):  # the router's threads
+                router = open_session(options, "router", router_settings(options))
+            with router:
                 code = _trials(plan_for, options, endpoint, progress, announce)
             code = code or _table(recordings, folder, out)
             out.flush()
