@@ -1,42 +1,50 @@
 """`cohesive up` in real time counts a robot lost when its health has been silent for
-HEALTH_SILENCE while the twin's snapshots of as long came; a stall of the launcher's process or
-of its host, which holds back the snapshots too, loses no robot."""
+HEALTH_SILENCE of the launcher's awake time; a stall of the launcher's process or of its host,
+which holds back the robots' health too, counts as AWAKE_STEP at most, and loses no robot."""
 
 from __future__ import annotations
 
-from cohesive.protocols.messages import Snapshot
-from cohesive.twin.launcher import HEALTH_SILENCE, Observed, silent
+import numpy as np
 
-DT = 0.03
+from cohesive.twin.launcher import AWAKE_STEP, HEALTH_SILENCE, Observed, look
+
+LOOK = 0.05
+"""Seconds between the launcher's looks while a trial runs."""
 
 
-def _observed(snapshots: int, heard: dict[str, tuple[float, int]]) -> Observed:
-    """``snapshots`` snapshots seen, and each robot's latest health at (time [s], snapshots
-    seen then)."""
+def _looking(observed: Observed, since: float, until: float) -> list[str]:
+    """Look every LOOK s from ``since`` to ``until`` [s]; the robots silent at the last look."""
+    silent: list[str] = []
+    for now in np.arange(since, until + LOOK / 2, LOOK):
+        silent = look(observed, float(now))
+    return silent
+
+
+def _heard(observed: Observed, *robots: str) -> None:
+    observed.heard_awake.update(dict.fromkeys(robots, observed.awake))
+
+
+def test_a_robot_silent_while_the_launcher_looks_on_is_lost() -> None:
     observed = Observed()
-    blank = Snapshot(
-        step=0, time=0.0, positions=b"", forces=b"", deformation=0.0, source=(0.0, 0.0, 0.0)
-    )
-    observed.snapshots = dict.fromkeys(range(snapshots), blank)
-    observed.heard = {rid: at for rid, (at, _) in heard.items()}
-    observed.heard_after = {rid: count for rid, (_, count) in heard.items()}
-    return observed
+    _looking(observed, 0.0, 1.0)
+    _heard(observed, "r1", "r2")
+    for second in range(1, 4):  # r2 keeps reporting, r1 has gone
+        _looking(observed, second, second + 1.0)
+        _heard(observed, "r2")
+    assert _looking(observed, 4.0, 4.2) == ["r1"]
 
 
-def test_a_robot_silent_while_the_twin_runs_on_is_lost() -> None:
-    now = 100.0
-    running = round(3.0 / DT)  # 3 s of snapshots since r1's last health
-    observed = _observed(1000, {"r1": (now - 3.0, 1000 - running), "r2": (now - 0.5, 990)})
-    assert silent(observed, now, DT) == ["r1"]
+def test_a_stall_of_the_launcher_loses_no_robot() -> None:
+    observed = Observed()
+    _looking(observed, 0.0, 1.0)
+    _heard(observed, "r1")
+    assert _looking(observed, 1.5, 1.6) == []
+    assert look(observed, 1.6 + 10.0) == []  # ten seconds without a look: a stall
+    assert observed.awake == AWAKE_STEP + 1.6
 
 
-def test_a_stall_that_held_back_the_snapshots_too_loses_no_robot() -> None:
-    now = 100.0
-    observed = _observed(1000, {"r1": (now - 3.0, 995), "r2": (now - 3.0, 990)})
-    assert silent(observed, now, DT) == []
-
-
-def test_the_silence_must_last_in_time_as_well() -> None:
-    now = 100.0
-    observed = _observed(1000, {"r1": (now - HEALTH_SILENCE / 2, 0)})
-    assert silent(observed, now, DT) == []
+def test_the_silence_is_counted_from_the_latest_report() -> None:
+    observed = Observed()
+    _heard(observed, "r1")
+    assert _looking(observed, 0.0, HEALTH_SILENCE - 0.2) == []
+    assert _looking(observed, HEALTH_SILENCE, HEALTH_SILENCE + 0.3) == ["r1"]

@@ -73,11 +73,14 @@ WARMUP = 1.0
 VERDICT_WAIT = 1.0
 """Seconds to wait for the twin to say why a trial failed before saying it ourselves."""
 HEALTH_SILENCE = 2.5
-"""Real time: a robot whose health (sent once a second) has not come for this long [s], while
-the twin's snapshots of as long did, is lost, as when its token goes: a router does not always
-see a partitioned client's lease run out (in the lab, two robots of four kept their tokens until
-their cables were back). A stall of this process or of its host holds back the snapshots too,
-so it loses no robot."""
+"""Real time: a robot whose health (sent once a second) has not come for this long [s] of the
+launcher's awake time (``Observed.awake``) is lost, as when its token goes: a router does not
+always see a partitioned client's lease run out (in the lab, two robots of four kept their
+tokens until their cables were back)."""
+AWAKE_STEP = 0.5
+"""The most awake time [s] one look at the fleet adds: a longer gap since the last look (every
+50 ms while a trial runs) was a stall of this process or of its host, which held back the
+robots' health too, and so loses no robot."""
 LOSS_GATHER = 4.0
 """The longest the launcher waits, once it sees a robot lost, for the others a partition takes
 with it: until each is lost or has sent its health (once a second) since [s]; a robot that is
@@ -128,9 +131,13 @@ class Observed:
     health: dict[str, Health] = field(default_factory=dict)
     heard: dict[str, float] = field(default_factory=dict)
     """Robot id → when its latest health report came [s, monotonic]."""
-    heard_after: dict[str, int] = field(default_factory=dict)
-    """Robot id → how many of the twin's snapshots had come when its latest health report
-    came."""
+    awake: float = 0.0
+    """The launcher's awake time [s]: real time while it looks at the fleet, a gap of more
+    than AWAKE_STEP between two looks counted as AWAKE_STEP (``look``)."""
+    looked: float | None = None
+    """When the launcher last looked [s, monotonic]."""
+    heard_awake: dict[str, float] = field(default_factory=dict)
+    """Robot id → the awake time when its latest health report came [s]."""
     jitter_p99_ms: float = 0.0
     sensing_age_p99_ms: float = 0.0
     status: TwinStatus | None = None
@@ -142,16 +149,13 @@ class Observed:
     changed: threading.Event = field(default_factory=threading.Event)
 
 
-def silent(observed: Observed, now: float, dt: float) -> list[str]:
-    """The robots whose health has not come for HEALTH_SILENCE [s] up to ``now`` [s,
-    monotonic], while the twin's snapshots of as long (at one a δt = ``dt`` [s]) did. The caller
-    holds ``observed.lock``."""
-    count = len(observed.snapshots)
-    return [
-        rid
-        for rid, at in observed.heard.items()
-        if now - at > HEALTH_SILENCE and count - observed.heard_after[rid] > HEALTH_SILENCE / dt
-    ]
+def look(observed: Observed, now: float) -> list[str]:
+    """Advance ``observed``'s awake time to ``now`` [s, monotonic]; the robots whose health has
+    not come for HEALTH_SILENCE of it. The caller holds ``observed.lock``."""
+    if observed.looked is not None:
+        observed.awake += min(now - observed.looked, AWAKE_STEP)
+    observed.looked = now
+    return [rid for rid, at in observed.heard_awake.items() if observed.awake - at > HEALTH_SILENCE]
 
 
 @dataclass(frozen=True)
@@ -427,7 +431,7 @@ class Launcher:
             return
         with self.observed.lock:
             self.observed.heard[health.robot] = time.monotonic()
-            self.observed.heard_after[health.robot] = len(self.observed.snapshots)
+            self.observed.heard_awake[health.robot] = self.observed.awake
             self.observed.health[health.robot] = health
             if self.observed.measuring:
                 self.observed.jitter_p99_ms = max(self.observed.jitter_p99_ms, health.jitter_p99_ms)
@@ -715,7 +719,7 @@ class Launcher:
             lost = set(self.observed.lost)
             status = self.observed.status
             if self.observed.measuring and self.plan.clock == "realtime":
-                lost.update(silent(self.observed, now, self.plan.scenario.dt))
+                lost.update(look(self.observed, now))
         if status is not None and status.phase == "failed":
             lost.update(status.lost)
         agents = set(self.plan.agents)
