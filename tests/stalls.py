@@ -31,9 +31,12 @@ WATCH_PRIORITY = 30
 so that only the host, not this machine's own processes, delays it (ignored without the right)."""
 TRIES = 6
 """Runs of a timing check at most, when each failed across a stall."""
-PAUSE = 3.0
-"""Seconds to wait after a stalled run before the next: the host's stalls come in spells (full
-suites here saw four trials in a row stalled at 25–29 ms, then none)."""
+QUIET = 5.0
+"""Seconds the host must go without a stall before a stalled run is followed by the next: its
+stalls come in spells (full suites here saw four trials in a row stalled at 25–29 ms, then
+none; a lab run, six in a row at 54–515 ms)."""
+QUIET_WAIT = 60.0
+"""The longest wait for that quiet [s]; the next run starts then anyway."""
 
 Result = TypeVar("Result")
 
@@ -93,11 +96,24 @@ def retried_on_stall(check: Callable[[], Result], tries: int = TRIES) -> Result:
             except AssertionError as exc:
                 failure = exc
         stalls.append(round(1e3 * watch.longest, 1))
-        if not watch.stalled or len(stalls) == tries:
+        stalled = watch.stalled or isinstance(failure, StalledError)
+        if not stalled or len(stalls) == tries:
             if len(stalls) > 1:
                 print(f"failed runs, the host's longest stall in each [ms]: {stalls}")
             raise failure
-        time.sleep(PAUSE)  # bounded: tries - 1 pauses at most
+        wait_for_quiet()  # bounded: tries - 1 waits at most
+
+
+def wait_for_quiet() -> float:
+    """Wait until the host has gone QUIET s without a stall, QUIET_WAIT s at most; the seconds
+    waited."""
+    began = time.monotonic()
+    while (left := began + QUIET_WAIT - time.monotonic()) > 0:  # bounded by QUIET_WAIT
+        with StallWatch() as watch:
+            time.sleep(min(QUIET, left))
+        if not watch.stalled:
+            break
+    return time.monotonic() - began
 
 
 def stall_retried(test: Callable[..., None]) -> Callable[..., None]:

@@ -40,6 +40,7 @@ from cohesive.viewer.robot_logs import AgentRun
 from tests.conftest import PAPER
 from tests.lab import CLI, Lab, LinkFaults
 from tests.runtime import RT_FLAGS, dsr_problem, jitter_ms, unstalled
+from tests.stalls import retried_on_stall
 from tests.viewing import CHROMIUM_ARGS, WAIT_MS, chromium
 
 CARRY = Path(__file__).parent / "scenarios" / "carry10.toml"
@@ -257,23 +258,29 @@ def test_a_degraded_link_to_one_soft_robot_still_completes_the_trial(fleet: Flee
     scenario = fleet.folder / "paper-delay1.toml"
     scenario.write_text(text, encoding="utf-8")
     relay = fleet.lab.relays["r2"]
-    relay.faults = DEGRADED
-    frames, lost = relay.frames, relay.lost
     argv = fleet.up(scenario, "--clock", "realtime", "--duration", "8")
-    try:
-        result = _result(fleet.run(*argv))  # its loop jitter is the link's: not a stall to retry
-    finally:
-        relay.faults = LinkFaults(delay=0.0, loss=0.0)
     baseline = sim(scenario, "--law", "baseline", "--duration", "8")["max_deformation_m"]
     accepted = baseline / 2
-    print(f"degraded link (5 ms each way, 1 % lost: {relay.lost - lost} of {relay.frames - frames} "
-          f"frames): D̄ {result['max_deformation_m']:.6f} m, accepted below {accepted:.6f} m "
-          f"(half the baseline's); design's price for readings 1 step old "
-          f"{designed['max_deformation_m']:.6f} m; sensing age p99 "
-          f"{result['sensing_age_p99_ms']:.1f} ms; faults {result['faults']}")  # fmt: skip
-    assert result["steps"] == round(8 / DT)
-    assert relay.lost - lost > 0
-    assert result["max_deformation_m"] < accepted
+
+    def degraded() -> None:
+        relay.faults = DEGRADED
+        frames, lost = relay.frames, relay.lost
+        try:
+            result = _result(fleet.run(*argv))
+        finally:
+            relay.faults = LinkFaults(delay=0.0, loss=0.0)
+        print(f"degraded link (5 ms each way, 1 % lost: {relay.lost - lost} of "
+              f"{relay.frames - frames} frames): D̄ {result['max_deformation_m']:.6f} m, accepted "
+              f"below {accepted:.6f} m (half the baseline's); design's price for readings 1 step "
+              f"old {designed['max_deformation_m']:.6f} m; sensing age p99 "
+              f"{result['sensing_age_p99_ms']:.1f} ms; faults {result['faults']}")  # fmt: skip
+        assert result["steps"] == round(8 / DT)
+        assert relay.lost - lost > 0
+        assert result["max_deformation_m"] < accepted
+
+    # The link's delays and losses are the test's, and stall no host: only a stall of the host
+    # (tests/stalls.py) runs it again.
+    retried_on_stall(degraded)
     fleet.end(*OFFSETS)
 
 
