@@ -34,6 +34,8 @@ PARENT_FD = "COHESIVE_PARENT_FD"
 READY_FD = "COHESIVE_READY_FD"
 """Environment variable: the descriptor of the write end of a pipe on which the launcher waits
 for this process's ready line (``say_ready``)."""
+SIGNAL_POLL = 0.2
+"""Seconds between the main thread's looks for a signal's handler (``wait_on_main_thread``)."""
 ORPHAN_GRACE = 1.5
 """Seconds a child whose launcher is gone gets to end by its SIGTERM path before it exits
 without cleanup: the whole trial is gone within 2 s."""
@@ -59,6 +61,14 @@ def stop_on_signals(stop: Callable[[], None]) -> Iterator[threading.Event]:
     finally:
         for sig, old in previous.items():
             signal.signal(sig, old)
+
+
+def wait_on_main_thread(event: threading.Event) -> None:
+    """Wait for ``event``, waking every SIGNAL_POLL s. A signal the kernel gives to another
+    thread (one of Zenoh's, say) runs its Python handler only once the main thread wakes: a
+    wait with no timeout would never see a Ctrl-C that landed there."""
+    while not event.wait(SIGNAL_POLL):
+        pass
 
 
 @contextmanager

@@ -65,7 +65,12 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     """Run ``cohesive emulate`` until SIGINT or SIGTERM; returns the exit code."""
     import threading
 
-    from cohesive.agent.process import before_orphan_exit, say_ready, stop_on_signals
+    from cohesive.agent.process import (
+        before_orphan_exit,
+        say_ready,
+        stop_on_signals,
+        wait_on_main_thread,
+    )
     from cohesive.agent.scheduling import apply_rt_priority
     from cohesive.protocols.hardware import load_rig
     from cohesive.protocols.scenario import load_scenario
@@ -80,16 +85,16 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         links = Path(args.links or default_links)
         done = threading.Event()
         with Emulator(scenario, robots, links, rig, args.seed, args.firmware) as emulator:
-            for robot_id, port in emulator.ports.items():
-                out.write(f"{robot_id} {port}\n")
-            say_ready("ready", out)
             printer = threading.Thread(target=_print_stops, args=(emulator, out), daemon=True)
-            printer.start()
             with (
-                stop_on_signals(done.set),
+                stop_on_signals(done.set),  # before "ready": a Ctrl-C right after it ends cleanly
                 before_orphan_exit(lambda: emulator.wait_stopped(ORPHAN_WATCH)),
             ):
-                done.wait()
+                for robot_id, port in emulator.ports.items():
+                    out.write(f"{robot_id} {port}\n")
+                say_ready("ready", out)
+                printer.start()
+                wait_on_main_thread(done)
             stats, last = emulator.stats(), emulator.statuses()
         emulator.watchdog_stops.put(None)
         printer.join()

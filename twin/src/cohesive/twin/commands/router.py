@@ -35,7 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace, out: TextIO) -> int:
     """Route until SIGINT or SIGTERM; returns the exit code."""
-    from cohesive.agent.process import give_up_after, stop_on_signals
+    from cohesive.agent.process import give_up_after, stop_on_signals, wait_on_main_thread
     from cohesive.agent.scheduling import apply_rt_priority
     from cohesive.protocols.session import open_session, router_options
     from cohesive.twin.security.acl import router_settings
@@ -48,7 +48,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         try:
             out.write(f"router listening on {', '.join(options.listening)}\n")
             out.flush()
-            done.wait()
+            wait_on_main_thread(done)
         finally:
             watch = give_up_after(SHUTDOWN_LIMIT, "cohesive router")
             session.close()  # type: ignore[no-untyped-call]

@@ -80,7 +80,12 @@ def _record(args: argparse.Namespace) -> int:
     import threading
     import time
 
-    from cohesive.agent.process import interrupt_on_sigterm, say_ready, stop_on_signals
+    from cohesive.agent.process import (
+        interrupt_on_sigterm,
+        say_ready,
+        stop_on_signals,
+        wait_on_main_thread,
+    )
     from cohesive.protocols.errors import UserError
     from cohesive.protocols.scenario import load_scenario
     from cohesive.protocols.session import network_options, open_session
@@ -108,13 +113,13 @@ def _record(args: argparse.Namespace) -> int:
                 started = time.monotonic()
                 try:
                     recorder.start()
-                    say_ready(
-                        f"cohesive record: recording {recorder.key} to {path}; "
-                        "Ctrl-C or SIGTERM ends it",
-                        sys.stderr,
-                    )
-                    with stop_on_signals(done.set):
-                        done.wait()
+                    with stop_on_signals(done.set):  # before the line: a Ctrl-C after it is clean
+                        say_ready(
+                            f"cohesive record: recording {recorder.key} to {path}; "
+                            "Ctrl-C or SIGTERM ends it",
+                            sys.stderr,
+                        )
+                        wait_on_main_thread(done)
                 finally:
                     recorder.stop()
                     recording.finish()
