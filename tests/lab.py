@@ -32,10 +32,10 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from cohesive.agent.scheduling import rt_priority_for_new_threads
 from tests.runtime import wait_said
 
 CLI = [sys.executable, "-m", "cohesive.cli"]
@@ -152,19 +152,6 @@ def _flags(sock: socket.socket, interface: str) -> int:
 def _set_flags(sock: socket.socket, interface: str, flags: int) -> None:
     """Set the flags of ``interface`` in ``sock``'s namespace; done when this returns."""
     fcntl.ioctl(sock, _SIOCSIFFLAGS, struct.pack(_IFREQ, interface.encode(), flags))
-
-
-@contextlib.contextmanager
-def _realtime() -> Iterator[None]:
-    """This thread under SCHED_FIFO at RELAY_PRIORITY while inside: nothing of the trial's can
-    come between two of its steps."""
-    thread = threading.get_native_id()
-    before = os.sched_getscheduler(thread), os.sched_getparam(thread)
-    os.sched_setscheduler(thread, os.SCHED_FIFO, os.sched_param(RELAY_PRIORITY))
-    try:
-        yield
-    finally:
-        os.sched_setscheduler(thread, *before)
 
 
 def _ip(*argv: str) -> None:
@@ -317,7 +304,7 @@ class Lab:
         ports = {machine: self.machines[machine].port for machine in machines}
         flags = {machine: _flags(self._ports, port) for machine, port in ports.items()}
         pulled = {}
-        with _realtime():
+        with rt_priority_for_new_threads(RELAY_PRIORITY):  # nothing comes between two steps
             for machine, port in ports.items():
                 pulled[machine] = time.time()
                 _set_flags(self._ports, port, flags[machine] & ~_IFF_UP)

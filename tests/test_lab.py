@@ -433,12 +433,13 @@ def test_robots_that_need_the_network_stop_within_two_periods_when_it_goes(fleet
 
     def safe(run: tuple[dict[str, tuple[float, list[str]]], float]) -> None:
         stops, _ = run
-        moving, faults = stops.pop("r1")
+        moving, faults = stops["r1"]
         assert moving > 1.0, ("r1", moving)
         assert not faults, ("r1", faults)
-        for rid, (moving, faults) in stops.items():
+        stopping = {rid: stop for rid, stop in stops.items() if rid != "r1"}
+        for rid, (moving, faults) in stopping.items():
             print(f"{rid} stopped moving {moving * 1e3:.0f} ms after the cut: {faults[:1]}")
-        for rid, (moving, faults) in stops.items():
+        for rid, (moving, faults) in stopping.items():
             assert faults, rid
             assert moving <= STOP_PERIODS * DT, (rid, moving)
 
